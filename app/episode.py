@@ -1,0 +1,178 @@
+"""One goal-reaching episode: observe, decide, execute the IGP primitive, check termination; repeat.
+
+The same loop drives the fakes and the hardware. Decisions and termination use only what the
+cameras perceive; where a simulator knows the truth, metrics and plots use it instead.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from app.event_log import EventLog
+from app.hardware.motion_guard import PoseRefused
+from app.igp import execute_igp, retreat
+from app.perception.geometry import transform
+from app.perception.segmentation import ColourThresholds
+from app.perception.state import perceive
+from app.policy.types import AgentObservation, IGPAction, Observation, Policy
+from app.rig import Rig
+from app.settings import Settings
+from app.termination import NO_ACTION, OBJECT_OUT_OF_VIEW, STEP_LIMIT, AgentStatus, check_termination
+
+
+@dataclass
+class StepRecord:
+    step: int
+    time: float
+    agent: int
+    grasp_world: list[float]
+    pull_world: list[list[float]]
+    grasped: bool
+    refused: str | None
+    box_before: list[float]
+    box_after: list[float]
+    distance: float
+
+
+@dataclass
+class EpisodeResult:
+    seed: int
+    success: bool
+    shortest_offset: float
+    final_offset: float
+    steps: int
+    reason: str
+    target: list[float]
+    box_path: list[list[float]] = field(default_factory=list)  # (x, y) before and after every step
+    records: list[StepRecord] = field(default_factory=list)
+    agents_xy_yaw: list[list[float]] = field(default_factory=list)
+    ropes_start: list[list[list[float]]] = field(default_factory=list)
+    ropes_end: list[list[list[float]]] = field(default_factory=list)
+
+
+def observe(rig: Rig, settings: Settings, thresholds: ColourThresholds) -> Observation:
+    agents, seen = [], []
+    for agent in rig.agents:
+        view = perceive(agent.camera.read(), agent.calibration, thresholds)
+        agents.append(AgentObservation(view, agent.calibration.T_world_base, settings.workspace))
+        if view.box_base is not None:
+            p = transform(agent.calibration.T_world_base, view.box_base[None])[0]
+            seen.append((view.box_pixels, p[:2]))
+    box = None
+    if seen:  # weight each agent's estimate by how many pixels it saw the box with
+        weights = np.array([w for w, _ in seen], dtype=float)
+        box = np.average(np.array([p for _, p in seen]), axis=0, weights=weights)
+    return Observation(agents, box, np.asarray(rig.target_world, dtype=float))
+
+
+def _box_xy(rig: Rig, obs: Observation) -> np.ndarray | None:
+    if rig.truth is not None:
+        return rig.truth.box_position()[:2].copy()
+    return obs.box_world
+
+
+def _ropes_world(rig: Rig, obs: Observation) -> list[list[list[float]]]:
+    if rig.truth is not None:
+        return [rig.truth.rope_points(i)[:, :2].tolist() for i in range(len(rig.agents))]
+    return [transform(a.T_world_base, a.view.rope_points_base)[:, :2].tolist() for a in obs.agents]
+
+
+def run_episode(
+    rig: Rig,
+    policy: Policy,
+    settings: Settings,
+    seed: int,
+    log: EventLog,
+    thresholds: ColourThresholds | None = None,
+    on_step: Callable[[StepRecord], None] | None = None,
+) -> EpisodeResult:
+    thresholds = thresholds or ColourThresholds()
+    target = np.asarray(rig.target_world, dtype=float)
+    for agent in rig.agents:  # start every arm out of the camera's view
+        retreat(agent.arm, settings)
+    obs = observe(rig, settings, thresholds)
+    box = _box_xy(rig, obs)
+    result = EpisodeResult(
+        seed=seed, success=False, shortest_offset=np.nan, final_offset=np.nan, steps=0, reason="",
+        target=target.tolist(),
+        agents_xy_yaw=[
+            [*a.calibration.T_world_base[:2, 3], float(np.arctan2(a.calibration.T_world_base[1, 0],
+                                                                  a.calibration.T_world_base[0, 0]))]
+            for a in rig.agents
+        ],
+        ropes_start=_ropes_world(rig, obs),
+    )
+    true_distances = [float(np.linalg.norm(box - target))] if box is not None else []
+    result.box_path.append(box.tolist() if box is not None else [np.nan, np.nan])
+    perceived = [float(np.linalg.norm(obs.box_world - target))] if obs.box_world is not None else []
+    reason = None
+    if obs.box_world is None:
+        reason = OBJECT_OUT_OF_VIEW
+    while reason is None:
+        if result.steps >= settings.max_steps:
+            reason = STEP_LIMIT
+            break
+        action = policy.decide(obs)
+        if action is None:
+            reason = NO_ACTION
+            break
+        record = _execute(rig, action, settings, obs, result.steps + 1)
+        result.steps += 1
+        obs = observe(rig, settings, thresholds)
+        box_after = _box_xy(rig, obs)
+        record.box_after = box_after.tolist() if box_after is not None else [np.nan, np.nan]
+        if box_after is not None:
+            true_distances.append(float(np.linalg.norm(box_after - target)))
+            record.distance = true_distances[-1]
+        result.box_path.append(record.box_after)
+        result.records.append(record)
+        log.write({"type": "step", "episode_seed": seed, **record.__dict__, "target": target.tolist()})
+        if on_step is not None:
+            on_step(record)
+        if obs.box_world is None:
+            reason = OBJECT_OUT_OF_VIEW
+            break
+        perceived.append(float(np.linalg.norm(obs.box_world - target)))
+        statuses = [AgentStatus(a.view.rope_visible, a.base_xy_world) for a in obs.agents]
+        reason = check_termination(perceived, statuses, obs.box_world, target, settings.stop_distance,
+                                   settings.patience)
+    result.reason = reason
+    result.ropes_end = _ropes_world(rig, obs)
+    if true_distances:
+        result.shortest_offset = min(true_distances)
+        result.final_offset = true_distances[-1]
+        result.success = bool(result.final_offset < settings.success_distance)
+    log.write({"type": "episode", "seed": seed, "success": result.success, "reason": reason,
+               "steps": result.steps, "shortest_offset": result.shortest_offset,
+               "final_offset": result.final_offset})
+    return result
+
+
+def _execute(rig: Rig, action: IGPAction, settings: Settings, obs: Observation, step: int) -> StepRecord:
+    agent = rig.agents[action.agent]
+    before = _box_xy(rig, obs)
+    world = obs.agents[action.agent]
+    refused = None
+    grasped = False
+    try:
+        grasped = execute_igp(agent.arm, agent.gripper, rig.clock, action, settings).grasped
+    except PoseRefused as exc:  # the step is lost, the episode goes on; the arm is already stopped
+        refused = str(exc)
+        agent.arm.stop()
+        agent.gripper.open()
+        retreat(agent.arm, settings)
+    return StepRecord(
+        step=step,
+        time=rig.clock.now(),
+        agent=action.agent,
+        grasp_world=world.to_world(action.grasp).tolist(),
+        pull_world=[world.to_world(p).tolist() for p in action.pull_path],
+        grasped=grasped,
+        refused=refused,
+        box_before=before.tolist() if before is not None else [np.nan, np.nan],
+        box_after=[np.nan, np.nan],
+        distance=np.nan,
+    )

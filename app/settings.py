@@ -1,0 +1,29 @@
+"""Run settings: motion limits, IGP primitive parameters and the task's thresholds.
+
+Defaults suit the fake world and a UR5e; a rig's TOML config file overrides them (see config.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from app.workspace import Workspace
+
+
+@dataclass(frozen=True)
+class Settings:
+    workspace: Workspace = field(default_factory=Workspace)
+    max_speed: float = 0.25  # m/s, cap on every TCP motion
+    max_acceleration: float = 0.5  # m/s^2
+    pull_speed: float = 0.10  # m/s while holding the rope: quasi-static pulls (paper, III-F)
+    approach_height: float = 0.12  # m above the grasp point before descending
+    grasp_height: float = 0.008  # TCP height at the rope's centre line on the floor
+    pull_height: float = 0.1625  # lift to shoulder height, where horizontal reach is largest
+    reach_margin: float = 0.08  # policies stay this far inside the reach
+    retreat_xyz: tuple[float, float, float] = (-0.30, 0.45, 0.35)  # out of the camera's view
+    settle_time: float = 0.8  # s after releasing the rope before looking again
+    # Task: goal-reaching, paper Section V-C.
+    stop_distance: float = 0.10
+    success_distance: float = 0.20
+    patience: int = 3  # steps in a row worse than the best before stopping
+    max_steps: int = 20

@@ -1,0 +1,51 @@
+"""When a goal-reaching episode ends (paper, Section V-C), as a pure function of its history."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+REACHED = "reached"
+WORSE_THAN_BEST = "worse-than-best"
+ROPES_OUT_OF_VIEW = "ropes-out-of-view"
+NO_ACTION = "no-feasible-action"
+OBJECT_OUT_OF_VIEW = "object-out-of-view"
+STEP_LIMIT = "step-limit"
+
+
+@dataclass(frozen=True)
+class AgentStatus:
+    rope_visible: bool
+    base_xy: np.ndarray
+
+
+def check_termination(
+    distances: list[float],
+    agents: list[AgentStatus],
+    box_xy: np.ndarray,
+    target_xy: np.ndarray,
+    stop_distance: float,
+    patience: int,
+) -> str | None:
+    """The reason the episode ends after the latest step, or None to go on.
+
+    distances: the object-to-target distance before any step, then after each step.
+    (i) the latest distance is below stop_distance; (ii) each of the last `patience` distances is
+    above the best one seen before it; (iii) no agent sees its rope, or some do not and the object
+    is already closer to every agent that still sees its rope than the target is (ropes only pull).
+    """
+    if distances[-1] < stop_distance:
+        return REACHED
+    if len(distances) > patience:
+        best_before = min(distances[:-patience])
+        if all(d > best_before for d in distances[-patience:]):
+            return WORSE_THAN_BEST
+    seeing = [a for a in agents if a.rope_visible]
+    if not seeing:
+        return ROPES_OUT_OF_VIEW
+    if len(seeing) < len(agents):
+        box_xy, target_xy = np.asarray(box_xy), np.asarray(target_xy)
+        if all(np.linalg.norm(box_xy - a.base_xy) < np.linalg.norm(target_xy - a.base_xy) for a in seeing):
+            return ROPES_OUT_OF_VIEW
+    return None

@@ -1,0 +1,109 @@
+"""A UR5e in the MuJoCo world: straight TCP lines at a capped speed, refusing what it cannot reach."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from app.hardware import ur5e_kinematics as ur5e
+from app.hardware.interfaces import Arm, ArmHealth
+from app.hardware.motion_guard import MotionGuard, PoseRefused
+from sim_fakes.world import HOME_Q, TCP_OFFSET, SimWorld
+
+
+def _tcp_offset() -> np.ndarray:
+    T = np.eye(4)
+    T[2, 3] = TCP_OFFSET
+    return T
+
+
+def _rotvec(R: np.ndarray) -> np.ndarray:
+    angle = np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))
+    if angle < 1e-9:
+        return np.zeros(3)
+    axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / (2 * np.sin(angle))
+    return axis * angle
+
+
+def _rotation(rotvec: np.ndarray) -> np.ndarray:
+    angle = np.linalg.norm(rotvec)
+    if angle < 1e-12:
+        return np.eye(3)
+    k = rotvec / angle
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def trapezoid_progress(t: float, distance: float, speed: float, acceleration: float) -> float:
+    """Distance travelled at time t along a line with a trapezoidal speed profile."""
+    t_acc = speed / acceleration
+    if distance < speed * t_acc:  # never reaches full speed: a triangle profile
+        t_acc = np.sqrt(distance / acceleration)
+        speed = acceleration * t_acc
+    t_total = 2 * t_acc + (distance - speed * t_acc) / speed
+    t = min(max(t, 0.0), t_total)
+    if t < t_acc:
+        return 0.5 * acceleration * t * t
+    if t > t_total - t_acc:
+        r = t_total - t
+        return distance - 0.5 * acceleration * r * r
+    return 0.5 * acceleration * t_acc * t_acc + speed * (t - t_acc)
+
+
+def trapezoid_duration(distance: float, speed: float, acceleration: float) -> float:
+    t_acc = speed / acceleration
+    if distance < speed * t_acc:
+        return 2 * np.sqrt(distance / acceleration)
+    return 2 * t_acc + (distance - speed * t_acc) / speed
+
+
+class FakeArm(Arm):
+    def __init__(self, world: SimWorld, agent: int, guard: MotionGuard):
+        super().__init__(guard)
+        self.world = world
+        self.agent = agent
+        self.q = HOME_Q.copy()
+        self.gripper_opening = 0.085
+        self._T = ur5e.forward(self.q, _tcp_offset())
+        self.world.pose_arm(agent, self.q, self.gripper_opening)
+
+    def tcp_pose(self) -> np.ndarray:
+        return self._T.copy()
+
+    def _move_linear(self, T_goal: np.ndarray, speed: float, acceleration: float) -> None:
+        q_goal = ur5e.inverse(T_goal, self.q, _tcp_offset())
+        if q_goal is None:
+            p = T_goal[:3, 3]
+            raise PoseRefused(
+                f"refused TCP pose ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m: no joint solution for that orientation"
+            )
+        T_start = self._T
+        delta = T_goal[:3, 3] - T_start[:3, 3]
+        distance = float(np.linalg.norm(delta))
+        turn = _rotvec(T_goal[:3, :3] @ T_start[:3, :3].T)
+        # Rotation-only moves still take time: treat 1 rad like 0.2 m of travel.
+        path = max(distance, 0.2 * float(np.linalg.norm(turn)), 1e-4)
+        duration = trapezoid_duration(path, speed, acceleration)
+        t0 = self.world.time
+        T_world_base = self.world.T_world_base[self.agent]
+        hand = f"hand{self.agent}"
+
+        def follow(t: float) -> None:
+            s = trapezoid_progress(t - t0, path, speed, acceleration) / path
+            T = np.eye(4)
+            T[:3, :3] = _rotation(s * turn) @ T_start[:3, :3]
+            T[:3, 3] = T_start[:3, 3] + s * delta
+            self._T = T
+            self.world.set_mocap(hand, T_world_base @ T)
+
+        self.world.step(duration, on_step=follow)
+        self._T = T_goal.copy()
+        self.q = q_goal
+        self.world.pose_arm(self.agent, self.q, self.gripper_opening)
+
+    def stop(self) -> None:
+        # Moves are simulated to completion inside _move_linear, so at any other time the arm is at rest.
+        pass
+
+    def health(self) -> ArmHealth:
+        ok = bool(np.all(np.isfinite(self.world.data.qpos)))
+        return ArmHealth(ok, "ok" if ok else "simulation diverged")

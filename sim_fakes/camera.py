@@ -1,0 +1,62 @@
+"""A D455-like RGB-D camera in the MuJoCo world: 848 x 480, about 87 x 58 degrees, with depth noise.
+
+Noise model: stereo depth error grows with the square of the distance, sigma = z^2 * s / (f * b)
+with the D455's 95 mm baseline and a 0.08 px subpixel error (Intel's D400 depth-error formula);
+no data beyond 6 m, at depth edges and at a few random pixels; 1 mm quantisation as in z16.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from app.hardware.interfaces import Frame, Intrinsics, RGBDCamera
+from sim_fakes.world import CAMERA_FOVY_DEG, IMAGE_HEIGHT, IMAGE_WIDTH, SimWorld
+
+BASELINE_M = 0.095
+SUBPIXEL = 0.08
+MAX_RANGE_M = 6.0
+HOLE_FRACTION = 0.005
+EDGE_JUMP_M = 0.05
+
+
+def camera_intrinsics(width: int = IMAGE_WIDTH, height: int = IMAGE_HEIGHT) -> Intrinsics:
+    fy = (height / 2) / np.tan(np.radians(CAMERA_FOVY_DEG) / 2)
+    return Intrinsics(width, height, fy, fy, (width - 1) / 2, (height - 1) / 2)
+
+
+class FakeRGBDCamera(RGBDCamera):
+    def __init__(self, world: SimWorld, renderer: mujoco.Renderer, agent: int, seed: int):
+        self.world = world
+        self.renderer = renderer
+        self.camera = f"cam{agent}"
+        self.intrinsics = camera_intrinsics(renderer.width, renderer.height)
+        self.rng = np.random.default_rng(seed)
+
+    def read(self) -> Frame:
+        m, d = self.world.model, self.world.data
+        mujoco.mj_forward(m, d)
+        self.renderer.update_scene(d, camera=self.camera)
+        rgb = self.renderer.render().copy()
+        self.renderer.enable_depth_rendering()
+        self.renderer.update_scene(d, camera=self.camera)
+        depth = self.renderer.render().astype(np.float32)
+        self.renderer.disable_depth_rendering()
+        return Frame(self._colour_noise(rgb), self._depth_noise(depth), self.intrinsics, self.world.time)
+
+    def _colour_noise(self, rgb: np.ndarray) -> np.ndarray:
+        noisy = rgb.astype(np.int16) + self.rng.normal(0, 3.0, rgb.shape).astype(np.int16)
+        return np.clip(noisy, 0, 255).astype(np.uint8)
+
+    def _depth_noise(self, z: np.ndarray) -> np.ndarray:
+        sigma = z * z * SUBPIXEL / (self.intrinsics.fx * BASELINE_M)
+        noisy = z + self.rng.normal(0.0, 1.0, z.shape).astype(np.float32) * sigma
+        holes = self.rng.random(z.shape) < HOLE_FRACTION
+        jump = np.zeros_like(z, dtype=bool)
+        jump[:, 1:] |= np.abs(np.diff(z, axis=1)) > EDGE_JUMP_M
+        jump[1:, :] |= np.abs(np.diff(z, axis=0)) > EDGE_JUMP_M
+        holes |= jump & (self.rng.random(z.shape) < 0.5)
+        holes |= z > MAX_RANGE_M
+        noisy = np.round(noisy * 1000.0) / 1000.0
+        noisy[holes] = 0.0
+        return noisy.astype(np.float32)

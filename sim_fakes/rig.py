@@ -1,0 +1,44 @@
+"""Assemble a fake rig: one MuJoCo world per episode with an arm, gripper and camera per agent."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from app.hardware.motion_guard import MotionGuard
+from app.rig import Agent, Rig, WorldTruth
+from calibration.agent_calibration import AgentCalibration
+from sim_fakes.arm import FakeArm
+from sim_fakes.camera import FakeRGBDCamera
+from sim_fakes.clock import SimClock
+from sim_fakes.gripper import FakeGripper
+from sim_fakes.scenario import draw_scenario
+from sim_fakes.world import IMAGE_HEIGHT, IMAGE_WIDTH, SimWorld, T_base_camera
+
+
+def build_fake_rig(n_agents: int, seed: int, settings) -> Rig:
+    world = SimWorld(draw_scenario(seed, n_agents))
+    renderer = mujoco.Renderer(world.model, IMAGE_HEIGHT, IMAGE_WIDTH)
+    guard = MotionGuard(settings.workspace, settings.max_speed, settings.max_acceleration)
+    agents = []
+    for i in range(n_agents):
+        arm = FakeArm(world, i, guard)
+        agents.append(
+            Agent(
+                name=f"agent{i}",
+                arm=arm,
+                gripper=FakeGripper(world, arm),
+                camera=FakeRGBDCamera(world, renderer, i, seed=seed * 1000 + i),
+                calibration=AgentCalibration(T_base_camera(), world.T_world_base[i]),
+            )
+        )
+    # Let the freshly laid ropes settle before the first look.
+    world.step(1.0)
+    truth = WorldTruth(box_position=world.box_position, rope_points=world.rope_points)
+    return Rig(
+        agents=agents,
+        clock=SimClock(world),
+        target_world=np.array(world.scenario.target_xy),
+        truth=truth,
+        on_close=[renderer.close],
+    )

@@ -1,0 +1,113 @@
+"""Random episode configurations for the fake world: agents, box, ropes and target, drawn per seed.
+
+Ranges from the paper (Section V): box depth 0.10-0.15 m, height 0.05-0.10 m, width 0.10-0.20 m;
+rope length 2.5-4.0 m. The rest is ours: agents stand around the box, each far enough that its
+rope lies with a little slack towards it and its free end inside the arm's reach; the box, the
+target and the near part of every rope stay inside every agent's camera view.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+BOX_DEPTH_RANGE = (0.10, 0.15)
+BOX_HEIGHT_RANGE = (0.05, 0.10)
+BOX_WIDTH_RANGE = (0.10, 0.20)
+ROPE_LENGTH_RANGE = (2.5, 4.0)
+
+BOX_DISC_RADIUS = 0.5  # box start, around the scene centre (m)
+TARGET_DISTANCE_RANGE = (0.4, 1.2)  # initial box-to-target distance
+ROPE_SLACK_RANGE = (0.15, 0.6)  # rope length beyond the straight box-to-rope-end distance
+ROPE_END_AHEAD = (0.45, 0.65)  # where the rope's free end lies, ahead of its agent's base
+MIN_TARGET_AGENT_DISTANCE = 1.1  # a target closer than this would sit under the arm
+VIEW_HALF_ANGLE = np.radians(36.0)  # safely inside the D455's 87 deg horizontal view
+VIEW_RANGE = (0.9, 4.2)  # ground distances the camera sees well
+
+
+@dataclass(frozen=True)
+class AgentPlacement:
+    x: float
+    y: float
+    yaw: float  # heading of the base's x axis in the world (rad)
+
+    def T_world_base(self) -> np.ndarray:
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        T = np.eye(4)
+        T[:2, :2] = [[c, -s], [s, c]]
+        T[:2, 3] = self.x, self.y
+        return T
+
+
+@dataclass(frozen=True)
+class Scenario:
+    seed: int
+    agents: tuple[AgentPlacement, ...]
+    box_size: tuple[float, float, float]  # depth (x), width (y), height (z)
+    box_xy: tuple[float, float]
+    rope_lengths: tuple[float, ...]
+    rope_end_xy: tuple[tuple[float, float], ...]
+    target_xy: tuple[float, float]
+
+
+def in_view(agent: AgentPlacement, p: np.ndarray) -> bool:
+    d = np.asarray(p) - np.array([agent.x, agent.y])
+    heading = np.arctan2(d[1], d[0]) - agent.yaw
+    heading = np.arctan2(np.sin(heading), np.cos(heading))
+    return abs(heading) < VIEW_HALF_ANGLE and VIEW_RANGE[0] < np.linalg.norm(d) < VIEW_RANGE[1]
+
+
+def draw_scenario(seed: int, n_agents: int = 2, max_tries: int = 10_000) -> Scenario:
+    """Draw a valid goal-reaching configuration; the same seed always gives the same scenario."""
+    if n_agents < 1:
+        raise ValueError("a scenario needs at least one agent")
+    rng = np.random.default_rng(seed)
+    for _ in range(max_tries):
+        box = _uniform_disc(rng, BOX_DISC_RADIUS)
+        ropes = rng.uniform(*ROPE_LENGTH_RANGE, size=n_agents)
+        start = rng.uniform(-np.pi, np.pi)
+        spread = 2 * np.pi / n_agents
+        agents, ends = [], []
+        for i, rope in enumerate(ropes):
+            # Around the box, spread out so that pulls can move it in every direction.
+            angle = start + i * spread + rng.uniform(-0.2, 0.2) * spread
+            ahead = rng.uniform(*ROPE_END_AHEAD)
+            straight = rope - rng.uniform(*ROPE_SLACK_RANGE)  # box to rope end
+            u = np.array([np.cos(angle), np.sin(angle)])
+            base = box + u * (straight + ahead)
+            yaw = float(np.arctan2(-u[1], -u[0]) + rng.uniform(-0.15, 0.15))
+            agent = AgentPlacement(float(base[0]), float(base[1]), yaw)
+            end = base + agent.T_world_base()[:2, :2] @ np.array([ahead, rng.uniform(-0.12, 0.12)])
+            agents.append(agent)
+            ends.append((float(end[0]), float(end[1])))
+        target = box + _uniform_annulus(rng, *TARGET_DISTANCE_RANGE)
+        if not all(in_view(a, box) and in_view(a, target) for a in agents):
+            continue
+        if any(np.hypot(target[0] - a.x, target[1] - a.y) < MIN_TARGET_AGENT_DISTANCE for a in agents):
+            continue
+        size = (
+            rng.uniform(*BOX_DEPTH_RANGE),
+            rng.uniform(*BOX_WIDTH_RANGE),
+            rng.uniform(*BOX_HEIGHT_RANGE),
+        )
+        return Scenario(
+            seed=seed,
+            agents=tuple(agents),
+            box_size=tuple(float(v) for v in size),
+            box_xy=(float(box[0]), float(box[1])),
+            rope_lengths=tuple(float(r) for r in ropes),
+            rope_end_xy=tuple(ends),
+            target_xy=(float(target[0]), float(target[1])),
+        )
+    raise RuntimeError(f"no valid scenario for seed {seed} with {n_agents} agents")
+
+
+def _uniform_disc(rng: np.random.Generator, radius: float) -> np.ndarray:
+    return _uniform_annulus(rng, 0.0, radius)
+
+
+def _uniform_annulus(rng: np.random.Generator, r_min: float, r_max: float) -> np.ndarray:
+    r = np.sqrt(rng.uniform(r_min**2, r_max**2))
+    a = rng.uniform(-np.pi, np.pi)
+    return np.array([r * np.cos(a), r * np.sin(a)])

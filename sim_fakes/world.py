@@ -1,0 +1,323 @@
+"""The MuJoCo world that stands in for the lab: floor, box with its position indicator, one rope per
+agent, and per agent a kinematic UR5e, a two-finger gripper and a D455-like camera on its base.
+
+Ropes are explicit capsule chains with ball joints (MuJoCo 4 has no <composite>), tied to the box
+with an equality `connect`. Ropes touch only the floor, which keeps contacts (the main cost) few.
+Arms and fingers are mocap bodies posed from the UR5e kinematics: they are seen, never collide.
+A grasp switches on a `connect` between the hand and the rope link under the fingers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from app.hardware import ur5e_kinematics as ur5e
+from sim_fakes.scenario import Scenario
+
+TIMESTEP = 0.008
+ROPE_RADIUS = 0.008
+ROPE_LINK_LENGTH = 0.15  # 2.5-4.0 m ropes get 17-27 links: fast, still fine enough to grasp
+BOX_MASS = 0.6
+FLOOR_FRICTION = 0.5
+
+CAMERA_HEIGHT = 1.0  # camera on a mast at the back of the base, looking down at the floor ahead
+CAMERA_BACK = 0.12
+CAMERA_PITCH = np.radians(35.0)
+CAMERA_FOVY_DEG = 58.0  # D455 depth: about 87 x 58 degrees at 848 x 480
+IMAGE_WIDTH, IMAGE_HEIGHT = 848, 480
+
+TCP_OFFSET = 0.17  # flange to the fingertips' centre (Robotiq 2F-85 is about 0.17 m)
+HOME_Q = np.array([0.0, -2.2, 2.0, -1.37, -1.57, 0.0])  # folded behind the camera's view
+
+ROPE_RGBA = (0.90, 0.35, 0.05, 1)  # orange
+BOX_RGBA = (0.15, 0.55, 0.20, 1)  # green
+INDICATOR_RGBA = (0.75, 0.10, 0.80, 1)  # magenta
+ARM_RGBA = (0.55, 0.58, 0.62, 1)
+FINGER_RGBA = (0.15, 0.15, 0.15, 1)
+
+
+def T_base_camera() -> np.ndarray:
+    """Camera-to-base transform, OpenCV camera convention (x right, y down, z forward)."""
+    c, s = np.cos(CAMERA_PITCH), np.sin(CAMERA_PITCH)
+    z_fwd = np.array([c, 0.0, -s])
+    x_right = np.array([0.0, -1.0, 0.0])
+    y_down = np.cross(z_fwd, x_right)
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([x_right, y_down, z_fwd])
+    T[:3, 3] = [-CAMERA_BACK, 0.0, CAMERA_HEIGHT]
+    return T
+
+
+def rope_path(start: np.ndarray, end: np.ndarray, length: float, n_points: int = 400) -> np.ndarray:
+    """A planar wavy path of the given length from start to end: slack lies as a few gentle waves."""
+    chord = end - start
+    dist = np.linalg.norm(chord)
+    normal = np.array([-chord[1], chord[0]]) / dist
+    t = np.linspace(0.0, 1.0, n_points)
+
+    def path(amplitude: float, waves: int) -> np.ndarray:
+        return start + np.outer(t, chord) + np.outer(amplitude * np.sin(waves * np.pi * t), normal)
+
+    def arc_length(p: np.ndarray) -> float:
+        return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
+
+    waves = 1
+    while True:
+        lo, hi = 0.0, length
+        for _ in range(50):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if arc_length(path(mid, waves)) < length else (lo, mid)
+        if lo <= 0.45 or waves >= 6:
+            return path(lo, waves)
+        waves += 1
+
+
+def _quat_yaw(yaw: float) -> str:
+    return f"{np.cos(yaw / 2)} 0 0 {np.sin(yaw / 2)}"
+
+
+def _rope_xml(i: int, points: np.ndarray) -> str:
+    """Nested capsule links following `points` (equal spacing of ROPE_LINK_LENGTH)."""
+    seg = np.diff(points, axis=0)
+    yaws = np.arctan2(seg[:, 1], seg[:, 0])
+    xml = []
+    for k, yaw in enumerate(yaws):
+        if k == 0:
+            pose = f'pos="{points[0][0]} {points[0][1]} {ROPE_RADIUS}" quat="{_quat_yaw(yaw)}"'
+            joint = '<freejoint name="rope%d_root"/>' % i
+        else:
+            pose = f'pos="{ROPE_LINK_LENGTH} 0 0" quat="{_quat_yaw(yaw - yaws[k - 1])}"'
+            joint = '<joint type="ball" damping="0.02" armature="0.001"/>'
+        xml.append(
+            f'<body name="rope{i}_{k}" {pose}>{joint}'
+            f'<geom class="rope" fromto="0 0 0 {ROPE_LINK_LENGTH} 0 0"/>'
+        )
+    return "".join(xml) + "</body>" * len(yaws)
+
+
+def _resample(path: np.ndarray, spacing: float) -> np.ndarray:
+    """Points along `path` at equal arc-length spacing."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    n = int(s[-1] // spacing)
+    targets = np.arange(n + 1) * spacing
+    return np.column_stack([np.interp(targets, s, path[:, 0]), np.interp(targets, s, path[:, 1])])
+
+
+@dataclass(frozen=True)
+class RopeLayout:
+    attach_box: np.ndarray  # tie point in the box frame
+    points: np.ndarray  # link start points in the world (x, y)
+
+
+def layout_ropes(scenario: Scenario) -> list[RopeLayout]:
+    depth, width, height = scenario.box_size
+    box = np.array(scenario.box_xy)
+    layouts = []
+    for agent, length, end in zip(scenario.agents, scenario.rope_lengths, scenario.rope_end_xy):
+        to_agent = np.array([agent.x, agent.y]) - box
+        # Tie point on the box's rim towards the agent, low on the side so pulls do not tip it.
+        scale = 1.0 / max(abs(to_agent[0]) / (depth / 2), abs(to_agent[1]) / (width / 2))
+        rim = to_agent * scale
+        start = box + rim
+        path = rope_path(start, np.array(end), length)
+        layouts.append(
+            RopeLayout(
+                attach_box=np.array([rim[0], rim[1], ROPE_RADIUS - height / 2]),
+                points=_resample(path, ROPE_LINK_LENGTH),
+            )
+        )
+    return layouts
+
+
+def build_mjcf(scenario: Scenario) -> str:
+    depth, width, height = scenario.box_size
+    bx, by = scenario.box_xy
+    ropes = layout_ropes(scenario)
+    T_cam = T_base_camera()
+    bodies, equalities, cameras = [], [], []
+    for i, layout in enumerate(ropes):
+        bodies.append(_rope_xml(i, layout.points))
+        a = layout.attach_box
+        equalities.append(
+            f'<connect name="tie{i}" body1="box" body2="rope{i}_0" anchor="{a[0]} {a[1]} {a[2]}"/>'
+        )
+    for i, agent in enumerate(scenario.agents):
+        T_world_cam = agent.T_world_base() @ T_cam
+        x_axis = T_world_cam[:3, 0]
+        y_axis_mj = -T_world_cam[:3, 1]  # MuJoCo cameras look down -z with y up
+        p = T_world_cam[:3, 3]
+        cameras.append(
+            f'<camera name="cam{i}" pos="{p[0]} {p[1]} {p[2]}" fovy="{CAMERA_FOVY_DEG}" '
+            f'xyaxes="{x_axis[0]} {x_axis[1]} {x_axis[2]} {y_axis_mj[0]} {y_axis_mj[1]} {y_axis_mj[2]}"/>'
+        )
+        # Base pedestal, arm link capsules, hand and fingers: all kinematic (mocap) and collision-free.
+        bodies.append(
+            f'<body name="base{i}" pos="{agent.x} {agent.y} 0" quat="{_quat_yaw(agent.yaw)}">'
+            f'<geom class="arm" type="cylinder" size="0.075 0.045" pos="0 0 0.045"/>'
+            f'<geom class="arm" type="box" size="0.02 0.02 {CAMERA_HEIGHT / 2}" '
+            f'pos="{-CAMERA_BACK - 0.04} 0 {CAMERA_HEIGHT / 2}"/></body>'
+        )
+        for k in range(6):
+            bodies.append(
+                f'<body name="arm{i}_link{k}" mocap="true"><geom class="arm" type="capsule" '
+                f'size="0.035" fromto="0 0 0 0 0 0.01"/></body>'
+            )
+        bodies.append(
+            f'<body name="hand{i}" mocap="true">'
+            f'<geom class="arm" type="cylinder" size="0.04 0.03" pos="0 0 {-TCP_OFFSET + 0.03}"/></body>'
+        )
+        for side in (0, 1):
+            bodies.append(
+                f'<body name="finger{i}_{side}" mocap="true"><geom class="finger" type="box" '
+                f'size="0.006 0.012 0.05" pos="0 0 -0.03"/></body>'
+            )
+        for r in range(len(ropes)):
+            for k in range(len(ropes[r].points) - 1):
+                equalities.append(
+                    f'<connect name="grasp{i}_{r}_{k}" body1="hand{i}" body2="rope{r}_{k}" '
+                    f'anchor="0 0 0" active="false"/>'
+                )
+    rgba = lambda c: " ".join(str(v) for v in c)  # noqa: E731
+    return f"""
+<mujoco model="deri-world">
+  <option timestep="{TIMESTEP}" integrator="implicitfast" cone="elliptic"/>
+  <visual>
+    <global offwidth="{IMAGE_WIDTH}" offheight="{IMAGE_HEIGHT}"/>
+    <quality shadowsize="0"/>
+    <map znear="0.01" zfar="50"/>
+  </visual>
+  <asset>
+    <texture name="floor" type="2d" builtin="checker" rgb1="0.42 0.42 0.40" rgb2="0.47 0.46 0.44"
+             width="256" height="256"/>
+    <material name="floor" texture="floor" texrepeat="20 20"/>
+  </asset>
+  <default>
+    <default class="rope">
+      <geom type="capsule" size="{ROPE_RADIUS}" density="500" rgba="{rgba(ROPE_RGBA)}"
+            contype="2" conaffinity="0" friction="{FLOOR_FRICTION}"/>
+    </default>
+    <default class="arm"><geom rgba="{rgba(ARM_RGBA)}" contype="0" conaffinity="0"/></default>
+    <default class="finger"><geom rgba="{rgba(FINGER_RGBA)}" contype="0" conaffinity="0"/></default>
+  </default>
+  <worldbody>
+    <light directional="true" pos="0 0 6" dir="0.2 0.1 -1" diffuse="0.8 0.8 0.8" castshadow="false"/>
+    <geom name="floor" type="plane" size="12 12 0.1" material="floor" contype="1" conaffinity="3"
+          friction="{FLOOR_FRICTION}"/>
+    <body name="box" pos="{bx} {by} {height / 2}">
+      <freejoint/>
+      <geom name="box" type="box" size="{depth / 2} {width / 2} {height / 2}" mass="{BOX_MASS}"
+            rgba="{rgba(BOX_RGBA)}" friction="{FLOOR_FRICTION}"/>
+      <geom name="indicator" type="cylinder" size="0.025 0.002" pos="0 0 {height / 2 + 0.002}"
+            rgba="{rgba(INDICATOR_RGBA)}" contype="0" conaffinity="0" mass="0.001"/>
+    </body>
+    {''.join(cameras)}
+    {''.join(bodies)}
+  </worldbody>
+  <equality>{''.join(equalities)}</equality>
+</mujoco>"""
+
+
+class SimWorld:
+    """One MuJoCo model and its state for one scenario; the fakes act on it."""
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = scenario
+        self.model = mujoco.MjModel.from_xml_string(build_mjcf(scenario))
+        self.data = mujoco.MjData(self.model)
+        self.n_agents = len(scenario.agents)
+        self.T_world_base = [a.T_world_base() for a in scenario.agents]
+        self.rope_links = [
+            [self.model.body(f"rope{r}_{k}").id for k in range(self._count(f"rope{r}_"))]
+            for r in range(self.n_agents)
+        ]
+        self.box_body = self.model.body("box").id
+        self.indicator_geom = self.model.geom("indicator").id
+        self._mocap = {
+            name: self.model.body(name).mocapid[0]
+            for name in (self.model.body(b).name for b in range(self.model.nbody))
+            if self.model.body(name).mocapid[0] >= 0
+        }
+        mujoco.mj_forward(self.model, self.data)
+
+    def _count(self, prefix: str) -> int:
+        return sum(1 for b in range(self.model.nbody) if self.model.body(b).name.startswith(prefix))
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    def step(self, seconds: float, on_step=None) -> None:
+        """Advance physics by `seconds`; on_step(t) runs before each step (moving mocap bodies)."""
+        n = max(1, int(round(seconds / self.model.opt.timestep)))
+        for _ in range(n):
+            if on_step is not None:
+                on_step(self.data.time)
+            mujoco.mj_step(self.model, self.data)
+        if not np.all(np.isfinite(self.data.qpos)):
+            raise FloatingPointError("the simulation diverged (NaN in the state)")
+
+    def set_mocap(self, name: str, T_world: np.ndarray) -> None:
+        idx = self._mocap[name]
+        self.data.mocap_pos[idx] = T_world[:3, 3]
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, np.ascontiguousarray(T_world[:3, :3]).ravel())
+        self.data.mocap_quat[idx] = quat
+
+    def body_pose(self, body_id: int) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = self.data.xmat[body_id].reshape(3, 3)
+        T[:3, 3] = self.data.xpos[body_id]
+        return T
+
+    def box_position(self) -> np.ndarray:
+        """The true position of the box's centre in the world."""
+        return self.data.xpos[self.box_body].copy()
+
+    def indicator_position(self) -> np.ndarray:
+        return self.data.geom_xpos[self.indicator_geom].copy()
+
+    def rope_points(self, rope: int) -> np.ndarray:
+        """World positions of the rope's link start points plus its free end."""
+        ids = self.rope_links[rope]
+        pts = [self.data.xpos[b].copy() for b in ids]
+        T_last = self.body_pose(ids[-1])
+        pts.append((T_last @ np.array([ROPE_LINK_LENGTH, 0, 0, 1]))[:3])
+        return np.array(pts)
+
+    def pose_arm(self, agent: int, q: np.ndarray, gripper_opening: float) -> None:
+        """Place agent's link capsules, hand and fingers for joint angles q."""
+        T_wb = self.T_world_base[agent]
+        frames = ur5e.joint_frames(q)
+        points = [T_wb @ F for F in frames]
+        for k in range(6):
+            a, b = points[k][:3, 3], points[k + 1][:3, 3]
+            self._place_capsule(f"arm{agent}_link{k}", a, b)
+        T_tcp = points[-1] @ _tcp_transform()
+        self.set_mocap(f"hand{agent}", T_tcp)
+        for side, sign in ((0, 1.0), (1, -1.0)):
+            T_f = T_tcp.copy()
+            T_f[:3, 3] += sign * (gripper_opening / 2) * T_tcp[:3, 1]
+            self.set_mocap(f"finger{agent}_{side}", T_f)
+
+    def _place_capsule(self, name: str, a: np.ndarray, b: np.ndarray) -> None:
+        body = self.model.body(name)
+        geom = body.geomadr[0]
+        length = max(np.linalg.norm(b - a), 1e-3)
+        z = (b - a) / length
+        x = np.cross(z, [0.0, 0.0, 1.0]) if abs(z[2]) < 0.99 else np.array([1.0, 0.0, 0.0])
+        x /= np.linalg.norm(x)
+        T = np.eye(4)
+        T[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+        T[:3, 3] = a
+        self.set_mocap(name, T)
+        self.model.geom_size[geom][1] = length / 2
+        self.model.geom_pos[geom] = [0.0, 0.0, length / 2]
+
+
+def _tcp_transform() -> np.ndarray:
+    T = np.eye(4)
+    T[2, 3] = TCP_OFFSET
+    return T
