@@ -17,7 +17,7 @@ UR5E_SHOULDER = np.array([0.0, 0.0, 0.1625])  # d1 of the UR5e DH parameters
 @dataclass(frozen=True)
 class Workspace:
     box_min: tuple[float, float, float] = (-0.45, -0.85, 0.0)
-    box_max: tuple[float, float, float] = (0.85, 0.85, 0.70)
+    box_max: tuple[float, float, float] = (0.85, 0.85, 0.45)  # tool-down reach ends near 0.5 m up
     reach: float = 0.85  # UR5e datasheet reach from the shoulder
     centre: tuple[float, float, float] = tuple(UR5E_SHOULDER)
 

@@ -3,7 +3,9 @@
 Ranges from the paper (Section V): box depth 0.10-0.15 m, height 0.05-0.10 m, width 0.10-0.20 m;
 rope length 2.5-4.0 m. The rest is ours: agents stand around the box, each far enough that its
 rope lies with a little slack towards it and its free end inside the arm's reach; the box, the
-target and the near part of every rope stay inside every agent's camera view.
+target and the near part of every rope stay inside every agent's camera view. Ropes only pull, so
+the target lies where pulls can bring the box: inside the cone of directions from the box towards
+the agents (for one agent, within 15 degrees of it).
 """
 
 from __future__ import annotations
@@ -19,8 +21,10 @@ ROPE_LENGTH_RANGE = (2.5, 4.0)
 
 BOX_DISC_RADIUS = 0.5  # box start, around the scene centre (m)
 TARGET_DISTANCE_RANGE = (0.4, 1.2)  # initial box-to-target distance
-ROPE_SLACK_RANGE = (0.15, 0.6)  # rope length beyond the straight box-to-rope-end distance
-ROPE_END_AHEAD = (0.45, 0.65)  # where the rope's free end lies, ahead of its agent's base
+ROPE_SLACK_RANGE = (0.3, 0.9)  # rope length beyond the straight box-to-rope-end distance
+ROPE_END_AHEAD = (0.35, 0.55)  # where the rope's free end lies, ahead of its agent's base
+TWO_AGENT_SEPARATION = (np.radians(80.0), np.radians(160.0))  # angle between them, seen from the box
+SINGLE_AGENT_CONE = np.radians(15.0)
 MIN_TARGET_AGENT_DISTANCE = 1.1  # a target closer than this would sit under the arm
 VIEW_HALF_ANGLE = np.radians(36.0)  # safely inside the D455's 87 deg horizontal view
 VIEW_RANGE = (0.9, 4.2)  # ground distances the camera sees well
@@ -66,12 +70,8 @@ def draw_scenario(seed: int, n_agents: int = 2, max_tries: int = 10_000) -> Scen
     for _ in range(max_tries):
         box = _uniform_disc(rng, BOX_DISC_RADIUS)
         ropes = rng.uniform(*ROPE_LENGTH_RANGE, size=n_agents)
-        start = rng.uniform(-np.pi, np.pi)
-        spread = 2 * np.pi / n_agents
         agents, ends = [], []
-        for i, rope in enumerate(ropes):
-            # Around the box, spread out so that pulls can move it in every direction.
-            angle = start + i * spread + rng.uniform(-0.2, 0.2) * spread
+        for angle, rope in zip(_agent_directions(rng, n_agents), ropes):
             ahead = rng.uniform(*ROPE_END_AHEAD)
             straight = rope - rng.uniform(*ROPE_SLACK_RANGE)  # box to rope end
             u = np.array([np.cos(angle), np.sin(angle)])
@@ -82,6 +82,8 @@ def draw_scenario(seed: int, n_agents: int = 2, max_tries: int = 10_000) -> Scen
             agents.append(agent)
             ends.append((float(end[0]), float(end[1])))
         target = box + _uniform_annulus(rng, *TARGET_DISTANCE_RANGE)
+        if not pullable(box, target, agents):
+            continue
         if not all(in_view(a, box) and in_view(a, target) for a in agents):
             continue
         if any(np.hypot(target[0] - a.x, target[1] - a.y) < MIN_TARGET_AGENT_DISTANCE for a in agents):
@@ -101,6 +103,35 @@ def draw_scenario(seed: int, n_agents: int = 2, max_tries: int = 10_000) -> Scen
             target_xy=(float(target[0]), float(target[1])),
         )
     raise RuntimeError(f"no valid scenario for seed {seed} with {n_agents} agents")
+
+
+def _agent_directions(rng: np.random.Generator, n_agents: int) -> list[float]:
+    """Directions from the box to each agent."""
+    start = rng.uniform(-np.pi, np.pi)
+    if n_agents == 2:
+        return [start, start + rng.uniform(*TWO_AGENT_SEPARATION)]
+    spread = 2 * np.pi / n_agents
+    return [start + i * spread + rng.uniform(-0.2, 0.2) * spread for i in range(n_agents)]
+
+
+def pullable(box: np.ndarray, target: np.ndarray, agents: list[AgentPlacement]) -> bool:
+    """Whether pulls towards the agents can carry the box to the target (a cone test)."""
+    d = np.asarray(target) - np.asarray(box)
+    units = [np.array([a.x, a.y]) - box for a in agents]
+    units = [u / np.linalg.norm(u) for u in units]
+    for u in units:
+        cos = d @ u / np.linalg.norm(d)
+        if cos >= np.cos(SINGLE_AGENT_CONE):
+            return True
+    for i in range(len(units)):
+        for j in range(i + 1, len(units)):
+            M = np.column_stack([units[i], units[j]])
+            if abs(np.linalg.det(M)) < 1e-6:
+                continue
+            a, b = np.linalg.solve(M, d)
+            if a >= 0 and b >= 0:
+                return True
+    return False
 
 
 def _uniform_disc(rng: np.random.Generator, radius: float) -> np.ndarray:

@@ -73,9 +73,28 @@ def inverse(
     q_seed: np.ndarray,
     T_flange_tcp: np.ndarray | None = None,
     tol: float = 1e-5,
-    max_iter: int = 200,
 ) -> np.ndarray | None:
-    """Joint angles reaching T_goal near q_seed (damped least squares), or None if unreachable."""
+    """Joint angles reaching T_goal, preferably near q_seed, or None if there are none.
+
+    Damped least squares from the seed first; a far seed can stall it, so it then retries from
+    elbow-up configurations facing the goal before calling the pose unreachable.
+    """
+    q = _solve(T_goal, np.asarray(q_seed, dtype=float), T_flange_tcp, tol)
+    if q is not None:
+        return q
+    x, y = T_goal[0, 3], T_goal[1, 3]
+    facing = np.arctan2(y, x)
+    for dq1 in (0.0, 0.3, -0.3, np.pi):
+        for q2, q3 in ((-1.2, 1.6), (-0.6, 1.0), (-2.0, 2.3)):
+            seed = np.array([facing + dq1, q2, q3, -np.pi / 2 - (q2 + q3), -np.pi / 2, 0.0])  # wrist down
+            q = _solve(T_goal, seed, T_flange_tcp, tol)
+            if q is not None:
+                return q
+    return None
+
+
+def _solve(T_goal: np.ndarray, q_seed: np.ndarray, T_flange_tcp: np.ndarray | None, tol: float,
+           max_iter: int = 150) -> np.ndarray | None:
     q = np.array(q_seed, dtype=float)
     damping = 1e-2
     for _ in range(max_iter):

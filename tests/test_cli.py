@@ -1,0 +1,90 @@
+"""The CLI as a user meets it: a real fake run, and every way to get it wrong."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+DERI = [sys.executable, "-c", "from app.cli import main; main()"]
+
+
+def deri(*args, cwd=None):
+    env = dict(os.environ, MUJOCO_GL="egl", COLUMNS="200")
+    return subprocess.run(DERI + list(args), capture_output=True, text=True, cwd=cwd, env=env, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def fake_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    result = deri("run", "--fake", "--episodes", "2", "--seed", "5", "--out", str(out))
+    return out, result
+
+
+def test_fake_run_writes_summary_events_and_plots(fake_run):
+    out, result = fake_run
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("success_rate", "shortest_offset_mean", "shortest_offset_std", "final_offset_mean",
+                "final_offset_std", "step_cost_mean", "step_cost_std"):
+        assert key in summary
+    assert [e["seed"] for e in summary["episodes"]] == [5, 6]
+    for e in summary["episodes"]:
+        assert set(e) >= {"seed", "success", "shortest_offset", "final_offset", "steps"}
+        assert e["steps"] >= 1
+        assert e["final_offset"] >= e["shortest_offset"] >= 0
+    steps = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    step_events = [s for s in steps if s["type"] == "step"]
+    assert len(step_events) == sum(e["steps"] for e in summary["episodes"])
+    for s in step_events:
+        assert {"time", "agent", "grasp_world", "pull_world", "box_before", "box_after", "distance"} <= set(s)
+    assert (out / "episode_0005.png").stat().st_size > 10_000
+    assert (out / "episode_0006.png").stat().st_size > 10_000
+    assert "SR" in result.stdout and "step 1" in result.stdout
+
+
+def test_same_seed_gives_the_same_summary(fake_run, tmp_path):
+    out, _ = fake_run
+    again = deri("run", "--fake", "--episodes", "2", "--seed", "5", "--out", str(tmp_path))
+    assert again.returncode == 0, again.stderr
+    assert (tmp_path / "summary.json").read_text() == (out / "summary.json").read_text()
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["run", "--fake", "--agents", "0"], "--agents"),
+        (["run", "--fake", "--episodes", "-1"], "--episodes"),
+        (["run", "--fake", "--policy", "best"], "--policy"),
+        (["run", "--fake", "--bogus"], "--bogus"),
+        (["run", "--fake", "--agents", "two"], "--agents"),
+        (["run"], "--fake"),
+        (["run", "--robot", "kuka", "--camera", "d455"], "kuka"),
+        (["frobnicate"], "frobnicate"),
+    ],
+)
+def test_bad_input_gets_one_clear_line_and_a_nonzero_exit(args, words):
+    result = deri(*args)
+    assert result.returncode != 0
+    assert "Traceback" not in result.stderr + result.stdout
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, result.stderr
+    assert words in lines[0]
+
+
+def test_unwritable_out_is_refused(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    result = deri("run", "--fake", "--out", str(blocker / "sub"))
+    assert result.returncode == 1
+    assert "Traceback" not in result.stderr
+    assert "cannot write to --out" in result.stderr
+
+
+def test_real_hardware_is_not_available_yet_and_says_so():
+    result = deri("run", "--robot", "ur5e", "--camera", "d455")
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "not built yet" in lines[0]

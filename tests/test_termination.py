@@ -1,0 +1,41 @@
+import numpy as np
+
+from app.termination import REACHED, ROPES_OUT_OF_VIEW, WORSE_THAN_BEST, AgentStatus, check_termination
+
+A = AgentStatus(True, np.array([-2.0, 0.0]))
+B = AgentStatus(True, np.array([2.0, 0.0]))
+HIDDEN_A = AgentStatus(False, A.base_xy)
+HIDDEN_B = AgentStatus(False, B.base_xy)
+BOX, TARGET = np.array([0.0, 0.0]), np.array([0.5, 0.3])
+
+
+def check(distances, agents=(A, B), box=BOX, target=TARGET):
+    return check_termination(list(distances), list(agents), box, target, stop_distance=0.1, patience=3)
+
+
+def test_goes_on_while_improving():
+    assert check([1.0, 0.8, 0.6, 0.4]) is None
+
+
+def test_stops_below_the_threshold():
+    assert check([1.0, 0.5, 0.09]) == REACHED
+    assert check([1.0, 0.5, 0.1]) is None  # "less than 0.1 m"
+
+
+def test_stops_after_three_steps_all_worse_than_the_best():
+    assert check([1.0, 0.5, 0.6, 0.7]) is None  # only two so far
+    assert check([1.0, 0.5, 0.6, 0.7, 0.55]) == WORSE_THAN_BEST
+    assert check([1.0, 0.5, 0.6, 0.7, 0.45]) is None  # a new best resets it
+    assert check([1.0, 0.5, 0.6, 0.5, 0.7]) is None  # equal to the best is not worse
+
+
+def test_stops_when_every_rope_is_out_of_view():
+    assert check([1.0, 0.8], agents=(HIDDEN_A, HIDDEN_B)) == ROPES_OUT_OF_VIEW
+
+
+def test_one_hidden_rope_stops_only_when_the_other_agent_cannot_pull_towards_the_target():
+    # B still sees its rope. Box at 0, target at x = 0.5: the target is nearer to B than the box is,
+    # so pulling towards B still helps: go on.
+    assert check([1.0, 0.8], agents=(HIDDEN_A, B)) is None
+    # A sees its rope, but the box is already nearer to A than the target: a rope cannot push.
+    assert check([1.0, 0.8], agents=(A, HIDDEN_B)) == ROPES_OUT_OF_VIEW
