@@ -22,26 +22,29 @@ def _reachable_link(rig, agent: int) -> int:
 
 def test_pulling_a_grasped_rope_moves_the_box(fake_rig, settings):
     agent = fake_rig.agents[0]
-    link = _reachable_link(fake_rig, 0)
-    grasp = _rope_point_in_base(fake_rig, 0, link)
-    grasp[2] = settings.grasp_height
-    box_before = fake_rig.truth.box_position()
-    agent.arm.move_linear(tool_down(*(grasp + [0, 0, 0.1])), 0.25)
-    agent.arm.move_linear(tool_down(*grasp), 0.1)
-    assert agent.gripper.close()
-    assert agent.gripper.is_grasping()
-    # Lift, then pull 0.4 m straight back towards the base at the pull speed.
-    lifted = np.array([grasp[0], grasp[1], 0.16])
-    agent.arm.move_linear(tool_down_pose(lifted), settings.pull_speed)
-    toward_base = -lifted[:2] / np.linalg.norm(lifted[:2])
-    end = lifted + np.append(0.4 * toward_base, 0.0)
-    agent.arm.move_linear(tool_down_pose(end), settings.pull_speed)
-    agent.gripper.open()
-    fake_rig.clock.sleep(1.0)
-    moved = fake_rig.truth.box_position() - box_before
     base = agent.calibration.T_world_base[:2, 3]
-    toward_agent = (base - box_before[:2]) / np.linalg.norm(base - box_before[:2])
-    assert moved[:2] @ toward_agent > 0.05  # the box came towards the pulling agent
+    box_start = fake_rig.truth.box_position()
+    toward_agent = (base - box_start[:2]) / np.linalg.norm(base - box_start[:2])
+    moved = 0.0
+    # The rope lies with up to 0.9 m of slack: grasp-pull again, as IGP does, until it is taut.
+    for _ in range(4):
+        grasp = _rope_point_in_base(fake_rig, 0, _reachable_link(fake_rig, 0))
+        grasp[2] = settings.grasp_height
+        agent.arm.move_linear(tool_down(*(grasp + [0, 0, 0.1])), 0.25)
+        agent.arm.move_linear(tool_down(*grasp), 0.1)
+        assert agent.gripper.close()
+        assert agent.gripper.is_grasping()
+        lifted = np.array([grasp[0], grasp[1], 0.16])
+        agent.arm.move_linear(tool_down_pose(lifted), settings.pull_speed)
+        end = np.append(0.3 * lifted[:2] / np.linalg.norm(lifted[:2]), 0.16)  # 0.3 m from the base
+        agent.arm.move_linear(tool_down_pose(end), settings.pull_speed)
+        agent.gripper.open()
+        agent.arm.move_linear(tool_down(end[0], end[1], 0.3), 0.25)
+        fake_rig.clock.sleep(1.0)
+        moved = (fake_rig.truth.box_position() - box_start)[:2] @ toward_agent
+        if moved > 0.05:
+            break
+    assert moved > 0.05  # the box came towards the pulling agent
     assert np.all(np.isfinite(fake_rig.truth.rope_points(0)))
 
 
