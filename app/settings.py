@@ -13,15 +13,15 @@ from app.workspace import Workspace
 @dataclass(frozen=True)
 class Settings:
     workspace: Workspace = field(default_factory=Workspace)
-    max_speed: float = 0.25  # m/s, cap on every TCP motion
-    max_acceleration: float = 0.5  # m/s^2
-    pull_speed: float = 0.10  # m/s while holding the rope: quasi-static pulls (paper, III-F)
+    max_speed: float = 0.5  # m/s, cap on every TCP motion (the UR5e's own limit is 1 m/s)
+    max_acceleration: float = 1.0  # m/s^2
+    pull_speed: float = 0.15  # m/s while holding the rope: quasi-static pulls (paper, III-F)
     approach_height: float = 0.12  # m above the grasp point before descending
     grasp_height: float = 0.008  # TCP height at the rope's centre line on the floor
     pull_height: float = 0.1625  # lift to shoulder height, where horizontal reach is largest
     reach_margin: float = 0.08  # policies stay this far inside the reach
-    retreat_xyz: tuple[float, float, float] = (-0.30, 0.45, 0.35)  # out of the camera's view
-    settle_time: float = 0.8  # s after releasing the rope before looking again
+    retreat_xyz: tuple[float, float, float] = (0.0, 0.5, 0.4)  # beside the base, out of the camera's view
+    settle_time: float = 1.0  # s after releasing the rope before looking again
     # Task: goal-reaching, paper Section V-C.
     stop_distance: float = 0.10
     success_distance: float = 0.20

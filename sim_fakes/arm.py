@@ -57,13 +57,18 @@ def trapezoid_duration(distance: float, speed: float, acceleration: float) -> fl
 
 
 class FakeArm(Arm):
-    def __init__(self, world: SimWorld, agent: int, guard: MotionGuard):
+    def __init__(self, world: SimWorld, agent: int, guard: MotionGuard, start_xyz=(0.0, 0.5, 0.4)):
         super().__init__(guard)
         self.world = world
         self.agent = agent
-        self.q = HOME_Q.copy()
+        self._T = np.eye(4)
+        self._T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # tool down
+        self._T[:3, 3] = start_xyz
+        q = ur5e.inverse(self._T, HOME_Q, _tcp_offset())
+        if q is None:
+            raise ValueError(f"the fake arm cannot start at {start_xyz}: no joint solution")
+        self.q = q
         self.gripper_opening = 0.085
-        self._T = ur5e.forward(self.q, _tcp_offset())
         self.world.pose_arm(agent, self.q, self.gripper_opening)
 
     def tcp_pose(self) -> np.ndarray:
@@ -87,11 +92,14 @@ class FakeArm(Arm):
         T_world_base = self.world.T_world_base[self.agent]
         hand = f"hand{self.agent}"
 
-        def follow(t: float) -> None:
+        turning = bool(np.linalg.norm(turn) > 1e-9)
+
+        def follow(t: float) -> None:  # runs every physics step: keep it lean
             s = trapezoid_progress(t - t0, path, speed, acceleration) / path
-            T = np.eye(4)
-            T[:3, :3] = _rotation(s * turn) @ T_start[:3, :3]
-            T[:3, 3] = T_start[:3, 3] + s * delta
+            T = T_start.copy()
+            if turning:
+                T[:3, :3] = _rotation(s * turn) @ T_start[:3, :3]
+            T[:3, 3] += s * delta
             self._T = T
             self.world.set_mocap(hand, T_world_base @ T)
 

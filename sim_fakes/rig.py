@@ -22,7 +22,7 @@ def build_fake_rig(n_agents: int, seed: int, settings) -> Rig:
     guard = MotionGuard(settings.workspace, settings.max_speed, settings.max_acceleration)
     agents = []
     for i in range(n_agents):
-        arm = FakeArm(world, i, guard)
+        arm = FakeArm(world, i, guard, settings.retreat_xyz)
         agents.append(
             Agent(
                 name=f"agent{i}",

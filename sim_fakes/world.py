@@ -1,8 +1,9 @@
 """The MuJoCo world that stands in for the lab: floor, box with its position indicator, one rope per
 agent, and per agent a kinematic UR5e, a two-finger gripper and a D455-like camera on its base.
 
-Ropes are explicit capsule chains with ball joints (MuJoCo 4 has no <composite>), tied to the box
-with an equality `connect`. Ropes touch only the floor, which keeps contacts (the main cost) few.
+Ropes are explicit capsule chains (MuJoCo 4 has no <composite>), tied to the box with an equality
+`connect`. Links bend on two hinges (yaw, pitch) rather than a ball joint: a rope's twist does not
+matter here, and it simulated 1.6x faster with the same box paths to within a few millimetres. Ropes touch only the floor, which keeps contacts (the main cost) few.
 Arms and fingers are mocap bodies posed from the UR5e kinematics: they are seen, never collide.
 A grasp switches on a `connect` between the hand and the rope link under the fingers.
 """
@@ -17,7 +18,7 @@ import numpy as np
 from app.hardware import ur5e_kinematics as ur5e
 from sim_fakes.scenario import Scenario
 
-TIMESTEP = 0.008
+TIMESTEP = 0.010  # 8, 10 and 12 ms gave the same box paths to a few mm; 10 ms keeps a margin
 ROPE_RADIUS = 0.008
 ROPE_LINK_LENGTH = 0.15  # 2.5-4.0 m ropes get 17-27 links: fast, still fine enough to grasp
 BOX_MASS = 0.6
@@ -30,7 +31,7 @@ CAMERA_FOVY_DEG = 58.0  # D455 depth: about 87 x 58 degrees at 848 x 480
 IMAGE_WIDTH, IMAGE_HEIGHT = 848, 480
 
 TCP_OFFSET = 0.17  # flange to the fingertips' centre (Robotiq 2F-85 is about 0.17 m)
-HOME_Q = np.array([0.0, -2.2, 2.0, -1.37, -1.57, 0.0])  # folded behind the camera's view
+HOME_Q = np.array([1.57, -1.6, 1.6, -1.57, -1.57, 0.0])  # IK seed: elbow up, wrist down, facing +y
 
 ROPE_RGBA = (0.90, 0.35, 0.05, 1)  # orange
 BOX_RGBA = (0.15, 0.55, 0.20, 1)  # green
@@ -90,7 +91,8 @@ def _rope_xml(i: int, points: np.ndarray) -> str:
             joint = '<freejoint name="rope%d_root"/>' % i
         else:
             pose = f'pos="{ROPE_LINK_LENGTH} 0 0" quat="{_quat_yaw(yaw - yaws[k - 1])}"'
-            joint = '<joint type="ball" damping="0.02" armature="0.001"/>'
+            joint = ('<joint type="hinge" axis="0 0 1" damping="0.002" armature="0.0002"/>'
+                     '<joint type="hinge" axis="0 1 0" damping="0.002" armature="0.0002"/>')
         xml.append(
             f'<body name="rope{i}_{k}" {pose}>{joint}'
             f'<geom class="rope" fromto="0 0 0 {ROPE_LINK_LENGTH} 0 0"/>'

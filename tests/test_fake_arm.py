@@ -79,3 +79,9 @@ def test_refuses_a_pose_with_no_joint_solution(arm):
     T[:3, 3] = [0.8, 0.0, 0.16]
     with pytest.raises(PoseRefused, match="no joint solution"):
         arm.move_linear(T, 0.1)
+
+
+def test_refuses_a_line_through_the_base_even_between_admissible_ends(arm):
+    arm.move_linear(tool_down(0.4, 0.3, 0.3), 0.2)
+    with pytest.raises(PoseRefused, match="passes 0.000 m from the base axis"):
+        arm.move_linear(tool_down(-0.4, -0.3, 0.3), 0.2)

@@ -40,7 +40,7 @@ def test_pulling_a_grasped_rope_moves_the_box(fake_rig, settings):
         agent.arm.move_linear(tool_down_pose(end), settings.pull_speed)
         agent.gripper.open()
         agent.arm.move_linear(tool_down(end[0], end[1], 0.3), 0.25)
-        fake_rig.clock.sleep(1.0)
+        fake_rig.clock.sleep(2.0)  # a released rope slides a little before it comes to rest
         moved = (fake_rig.truth.box_position() - box_start)[:2] @ toward_agent
         if moved > 0.05:
             break

@@ -17,14 +17,11 @@ class PoseRefused(UserError):
 @dataclass(frozen=True)
 class MotionGuard:
     workspace: Workspace
-    max_speed: float = 0.25  # m/s TCP; the paper keeps pulls slow and quasi-static
-    max_acceleration: float = 0.5  # m/s^2
+    max_speed: float  # m/s TCP
+    max_acceleration: float  # m/s^2
 
     def admit(self, T_from: np.ndarray, T_to: np.ndarray, speed: float) -> float:
-        """The speed to use for a straight move T_from -> T_to, or PoseRefused naming the limit.
-
-        Both sets of the workspace are convex, so admissible end points make the whole line admissible.
-        """
+        """The speed to use for a straight move T_from -> T_to, or PoseRefused naming the limit."""
         if not np.all(np.isfinite(T_to)) or not np.isfinite(speed):
             raise PoseRefused("refused a motion with a non-finite pose or speed")
         if speed <= 0:
@@ -32,7 +29,7 @@ class MotionGuard:
         R = T_to[:3, :3]
         if not np.allclose(R.T @ R, np.eye(3), atol=1e-6):
             raise PoseRefused("refused a pose whose rotation is not orthonormal")
-        why = self.workspace.violation(T_to[:3, 3])
+        why = self.workspace.segment_violation(T_from[:3, 3], T_to[:3, 3])
         if why is not None:
             p = T_to[:3, 3]
             raise PoseRefused(f"refused TCP pose ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m: {why}")

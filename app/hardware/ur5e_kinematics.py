@@ -58,14 +58,10 @@ def _pose_error(T_now: np.ndarray, T_goal: np.ndarray) -> np.ndarray:
 def _jacobian(q: np.ndarray, T_flange_tcp: np.ndarray | None) -> np.ndarray:
     """Geometric Jacobian (linear; angular) of the TCP in the base frame."""
     frames = joint_frames(q)
-    p_tcp = forward(q, T_flange_tcp)[:3, 3]
-    J = np.zeros((6, 6))
-    for i in range(6):
-        z = frames[i][:3, 2]
-        p = frames[i][:3, 3]
-        J[:3, i] = np.cross(z, p_tcp - p)
-        J[3:, i] = z
-    return J
+    T_tcp = frames[-1] if T_flange_tcp is None else frames[-1] @ T_flange_tcp
+    z = np.array([F[:3, 2] for F in frames[:6]])  # joint axes
+    p = np.array([F[:3, 3] for F in frames[:6]])  # joint origins
+    return np.vstack([np.cross(z, T_tcp[:3, 3] - p).T, z.T])
 
 
 def inverse(

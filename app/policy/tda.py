@@ -55,7 +55,7 @@ class TensionDriven(Policy):
             return None
         radius = np.linalg.norm(rope[:, :2], axis=1)
         limit = agent.workspace.horizontal_reach(self.grasp_height) - self.reach_margin
-        reachable = rope[(radius <= limit) & (radius >= 0.25)]
+        reachable = rope[(radius <= limit) & (radius >= agent.workspace.min_radius)]
         reachable = reachable[[agent.workspace.contains([*p[:2], self.grasp_height]) for p in reachable]]
         if len(reachable) == 0:
             return None
@@ -66,19 +66,15 @@ class TensionDriven(Policy):
                    direction_world: np.ndarray, distance: float) -> tuple[np.ndarray, ...]:
         R = agent.T_world_base[:2, :2].T
         direction = np.append(R @ direction_world, 0.0)  # object-to-target, in the base frame
-        lifted = np.array([grasp[0], grasp[1], self.pull_height])
+        workspace = agent.workspace.shrunk(self.reach_margin)
+        lifted = workspace.project(np.array([grasp[0], grasp[1], self.pull_height]))
         path = [lifted]
-        start = lifted
         if self.goal_directed:
             box = agent.to_base(box_world, self.pull_height)
             on_line = box + direction * float((lifted - box) @ direction)
-            start = self._inside(agent, on_line)
-            path.append(start)
-        path.append(self._inside(agent, start + direction * distance))
+            path.append(workspace.clip_segment(lifted, workspace.project(on_line)))
+        path.append(workspace.clip_segment(path[-1], workspace.project(path[-1] + direction * distance)))
         return tuple(path)
-
-    def _inside(self, agent: AgentObservation, p: np.ndarray) -> np.ndarray:
-        return agent.workspace.shrunk(self.reach_margin).project(p)
 
 
 class GoalDirectedTensionDriven(TensionDriven):
