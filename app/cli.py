@@ -17,7 +17,6 @@ from typer import Abort, Exit  # noqa: E402
 # typer 0.29 carries its own copy of click and raises these for bad flags and values.
 from typer._click.exceptions import ClickException, UsageError  # noqa: E402
 from rich.console import Console  # noqa: E402
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn  # noqa: E402
 from rich.table import Table  # noqa: E402
 
 from app.errors import UserError  # noqa: E402
@@ -62,12 +61,9 @@ def run(
     out: Path = typer.Option(Path("runs/latest"), "--out", help="Folder for summary.json, events.jsonl, PNGs."),
 ) -> None:
     """Run goal-reaching episodes and report SR, SO, FO and SC."""
-    from app.event_log import EventLog, write_json
-    from app.episode import run_episode
-    from app.metrics import summarise
-    from app.plots import plot_episode
     from app.policy.tda import POLICIES
     from app.rig import RigRequest, open_episode
+    from app.runner import run_episodes
     from app.settings import Settings
 
     if not fake and robot is None:
@@ -82,41 +78,12 @@ def run(
     if not fake:
         open_episode(request, settings, seed)  # says clearly what is missing on real hardware
     out = _prepare_out(out)
-    for stale in ["events.jsonl", *[p.name for p in out.glob("episode_*.png")]]:
-        (out / stale).unlink(missing_ok=True)
     chosen = POLICIES[policy.value](settings.grasp_height, settings.pull_height, settings.reach_margin)
-    results = []
     console.print(f"[bold]deri run[/] {'fake MuJoCo world' if fake else robot}: {agents} agents, "
                   f"{episodes} episode(s) from seed {seed}, policy {chosen.name}, output in {out}")
-    with EventLog(out / "events.jsonl") as log, Progress(
-        TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
-        TimeElapsedColumn(), console=console, transient=True, disable=episodes == 1,
-    ) as progress:
-        bar = progress.add_task("episodes", total=episodes)
-        for k in range(episodes):
-            episode_seed = seed + k
-
-            def show(rec, episode_seed=episode_seed):
-                outcome = "refused: " + rec.refused if rec.refused else ("pulled" if rec.grasped else "missed the rope")
-                console.print(
-                    f"  episode {episode_seed} step {rec.step}: agent {rec.agent} grasp "
-                    f"({rec.grasp_world[0]:+.2f}, {rec.grasp_world[1]:+.2f}) -> pull "
-                    f"({rec.pull_world[-1][0]:+.2f}, {rec.pull_world[-1][1]:+.2f}), {outcome}; "
-                    f"box to target {rec.distance:.3f} m"
-                )
-
-            with open_episode(request, settings, episode_seed) as rig:
-                result = run_episode(rig, chosen, settings, episode_seed, log, on_step=show)
-            results.append(result)
-            plot_episode(result, settings.workspace.horizontal_reach(settings.grasp_height),
-                         settings.stop_distance, settings.success_distance, out / f"episode_{episode_seed:04d}.png")
-            console.print(f"episode {episode_seed}: {'[green]success[/]' if result.success else '[red]failure[/]'}"
-                          f" after {result.steps} steps ({result.reason}), final offset {result.final_offset:.3f} m")
-            progress.advance(bar)
-    summary = summarise(results)
-    write_json(out / "summary.json", summary)
+    summary = run_episodes(request, settings, chosen, list(range(seed, seed + episodes)), out, console)
     _print_summary(summary, chosen.name)
-    console.print(f"wrote {out / 'summary.json'}, {out / 'events.jsonl'} and {len(results)} PNG(s)")
+    console.print(f"wrote {out / 'summary.json'}, {out / 'events.jsonl'} and {len(summary['episodes'])} PNG(s)")
 
 
 def _print_summary(summary: dict, policy: str) -> None:
@@ -132,10 +99,15 @@ def _print_summary(summary: dict, policy: str) -> None:
     console.print(table)
 
 
+INTERRUPTED = 130  # what typer returns, and shells report, for Ctrl-C
+
+
 def main() -> None:
     """Entry point: user errors end with one line and a non-zero exit, never a traceback."""
     try:
-        app(standalone_mode=False)
+        # Without standalone mode typer raises usage errors to us, and returns the exit code of a
+        # Ctrl-C (by then the rig has stopped every arm and the logs are flushed).
+        code = app(standalone_mode=False)
     except UserError as exc:
         err_console.print(f"deri: error: {exc}", markup=False, highlight=False)
         sys.exit(exc.exit_code)
@@ -146,7 +118,10 @@ def main() -> None:
         err_console.print(f"deri: error: {exc.format_message()}", markup=False, highlight=False)
         sys.exit(exc.exit_code)
     except (KeyboardInterrupt, Abort):
-        err_console.print("deri: interrupted; arms stopped, everything logged so far is kept", highlight=False)
-        sys.exit(130)
+        code = INTERRUPTED
     except Exit as exc:
-        sys.exit(exc.exit_code)
+        code = exc.exit_code
+    if code == INTERRUPTED:
+        err_console.print("deri: interrupted; arms stopped, everything logged so far is kept", highlight=False)
+    if isinstance(code, int) and code != 0:
+        sys.exit(code)

@@ -1,9 +1,10 @@
 """The MuJoCo world that stands in for the lab: floor, box with its position indicator, one rope per
 agent, and per agent a kinematic UR5e, a two-finger gripper and a D455-like camera on its base.
 
-Ropes are explicit capsule chains (MuJoCo 4 has no <composite>), tied to the box with an equality
-`connect`. Links bend on two hinges (yaw, pitch) rather than a ball joint: a rope's twist does not
-matter here, and it simulated 1.6x faster with the same box paths to within a few millimetres. Ropes touch only the floor, which keeps contacts (the main cost) few.
+Ropes are explicit capsule chains (MuJoCo 4 has no <composite>) hanging off the box body itself:
+the tie is a joint of the kinematic tree, not an equality constraint, which is cheaper and stays
+stable when a hand pulls a taut rope. Links bend on two hinges (yaw, pitch) rather than a ball
+joint: a rope's twist does not matter here, and it simulated 1.6x faster with the same box paths. Ropes touch only the floor, which keeps contacts (the main cost) few.
 Arms and fingers are mocap bodies posed from the UR5e kinematics: they are seen, never collide.
 A grasp switches on a `connect` between the hand and the rope link under the fingers.
 """
@@ -22,6 +23,10 @@ TIMESTEP = 0.010  # 8, 10 and 12 ms gave the same box paths to a few mm; 10 ms k
 ROPE_RADIUS = 0.008
 ROPE_LINK_LENGTH = 0.15  # 2.5-4.0 m ropes get 17-27 links: fast, still fine enough to grasp
 BOX_MASS = 0.6
+# Constraint stiffness (time constant, damping ratio): MuJoCo wants the time constant at least twice
+# the timestep; these are softer still, which keeps a taut rope between a hand and the box stable.
+EQUALITY_SOLREF = "0.05 1"
+CONTACT_SOLREF = "0.03 1"
 FLOOR_FRICTION = 0.5
 
 CAMERA_HEIGHT = 1.0  # camera on a mast at the back of the base, looking down at the floor ahead
@@ -80,21 +85,20 @@ def _quat_yaw(yaw: float) -> str:
     return f"{np.cos(yaw / 2)} 0 0 {np.sin(yaw / 2)}"
 
 
-def _rope_xml(i: int, points: np.ndarray) -> str:
-    """Nested capsule links following `points` (equal spacing of ROPE_LINK_LENGTH)."""
+def _rope_xml(i: int, points: np.ndarray, tie_in_box: np.ndarray) -> str:
+    """Nested capsule links following `points` (spacing ROPE_LINK_LENGTH), the first tied to the box."""
     seg = np.diff(points, axis=0)
     yaws = np.arctan2(seg[:, 1], seg[:, 0])
+    joints = ('<joint type="hinge" axis="0 0 1" damping="0.002" armature="0.0002"/>'
+              '<joint type="hinge" axis="0 1 0" damping="0.002" armature="0.0002"/>')
     xml = []
     for k, yaw in enumerate(yaws):
-        if k == 0:
-            pose = f'pos="{points[0][0]} {points[0][1]} {ROPE_RADIUS}" quat="{_quat_yaw(yaw)}"'
-            joint = '<freejoint name="rope%d_root"/>' % i
+        if k == 0:  # in the box's frame, which starts unrotated
+            pose = f'pos="{tie_in_box[0]} {tie_in_box[1]} {tie_in_box[2]}" quat="{_quat_yaw(yaw)}"'
         else:
             pose = f'pos="{ROPE_LINK_LENGTH} 0 0" quat="{_quat_yaw(yaw - yaws[k - 1])}"'
-            joint = ('<joint type="hinge" axis="0 0 1" damping="0.002" armature="0.0002"/>'
-                     '<joint type="hinge" axis="0 1 0" damping="0.002" armature="0.0002"/>')
         xml.append(
-            f'<body name="rope{i}_{k}" {pose}>{joint}'
+            f'<body name="rope{i}_{k}" {pose}>{joints}'
             f'<geom class="rope" fromto="0 0 0 {ROPE_LINK_LENGTH} 0 0"/>'
         )
     return "".join(xml) + "</body>" * len(yaws)
@@ -140,12 +144,7 @@ def build_mjcf(scenario: Scenario) -> str:
     ropes = layout_ropes(scenario)
     T_cam = T_base_camera()
     bodies, equalities, cameras = [], [], []
-    for i, layout in enumerate(ropes):
-        bodies.append(_rope_xml(i, layout.points))
-        a = layout.attach_box
-        equalities.append(
-            f'<connect name="tie{i}" body1="box" body2="rope{i}_0" anchor="{a[0]} {a[1]} {a[2]}"/>'
-        )
+    rope_bodies = "".join(_rope_xml(i, layout.points, layout.attach_box) for i, layout in enumerate(ropes))
     for i, agent in enumerate(scenario.agents):
         T_world_cam = agent.T_world_base() @ T_cam
         x_axis = T_world_cam[:3, 0]
@@ -197,8 +196,9 @@ def build_mjcf(scenario: Scenario) -> str:
     <material name="floor" texture="floor" texrepeat="20 20"/>
   </asset>
   <default>
+    <equality solref="{EQUALITY_SOLREF}"/>
     <default class="rope">
-      <geom type="capsule" size="{ROPE_RADIUS}" density="500" rgba="{rgba(ROPE_RGBA)}"
+      <geom type="capsule" size="{ROPE_RADIUS}" density="500" rgba="{rgba(ROPE_RGBA)}" solref="{CONTACT_SOLREF}"
             contype="2" conaffinity="0" friction="{FLOOR_FRICTION}"/>
     </default>
     <default class="arm"><geom rgba="{rgba(ARM_RGBA)}" contype="0" conaffinity="0"/></default>
@@ -214,12 +214,17 @@ def build_mjcf(scenario: Scenario) -> str:
             rgba="{rgba(BOX_RGBA)}" friction="{FLOOR_FRICTION}"/>
       <geom name="indicator" type="cylinder" size="0.025 0.002" pos="0 0 {height / 2 + 0.002}"
             rgba="{rgba(INDICATOR_RGBA)}" contype="0" conaffinity="0" mass="0.001"/>
+      {rope_bodies}
     </body>
     {''.join(cameras)}
     {''.join(bodies)}
   </worldbody>
   <equality>{''.join(equalities)}</equality>
 </mujoco>"""
+
+
+class SimulationDiverged(RuntimeError):
+    """The physics blew up: a bug in the fake world, never a user error."""
 
 
 class SimWorld:
@@ -258,8 +263,9 @@ class SimWorld:
             if on_step is not None:
                 on_step(self.data.time)
             mujoco.mj_step(self.model, self.data)
-        if not np.all(np.isfinite(self.data.qpos)):
-            raise FloatingPointError("the simulation diverged (NaN in the state)")
+        # MuJoCo resets the state by itself when it diverges; its warning counter is what tells.
+        if self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0 or not np.all(np.isfinite(self.data.qpos)):
+            raise SimulationDiverged(f"the simulation diverged at t = {self.data.time:.2f} s")
 
     def set_mocap(self, name: str, T_world: np.ndarray) -> None:
         idx = self._mocap[name]

@@ -2,6 +2,7 @@
 
 import json
 import os
+import signal
 import subprocess
 import sys
 
@@ -88,3 +89,26 @@ def test_real_hardware_is_not_available_yet_and_says_so():
     assert "Traceback" not in result.stderr
     lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and "not built yet" in lines[0]
+
+
+def test_ctrl_c_stops_cleanly_and_keeps_what_was_logged(tmp_path):
+    env = dict(os.environ, MUJOCO_GL="egl", COLUMNS="200", PYTHONUNBUFFERED="1")
+    # A job started in the background inherits an ignored SIGINT; a terminal's Ctrl-C is not ignored.
+    restore_ctrl_c = lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)  # noqa: E731
+    proc = subprocess.Popen(DERI + ["run", "--fake", "--episodes", "20", "--out", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=restore_ctrl_c)
+    # Interrupt after the first episode has ended, as a person pressing Ctrl-C would.
+    for line in proc.stdout:
+        if line.startswith("episode 0:"):
+            proc.send_signal(signal.SIGINT)
+            break
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 130
+    assert "Traceback" not in stderr
+    assert "interrupted" in stderr
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["episodes_requested"] == 20
+    assert 1 <= len(summary["episodes"]) < 20
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    assert any(e["type"] == "episode" and e["seed"] == 0 for e in events)

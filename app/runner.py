@@ -1,0 +1,66 @@
+"""Run a series of episodes into an output folder: events as they happen, a PNG per episode, and
+summary.json at the end, or of the episodes finished so far when the run is cut short."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from app.episode import EpisodeResult, StepRecord, run_episode
+from app.event_log import EventLog, write_json
+from app.metrics import summarise
+from app.plots import plot_episode
+from app.policy.types import Policy
+from app.rig import RigRequest, open_episode
+from app.settings import Settings
+
+OUTPUTS = ("summary.json", "events.jsonl", "episode_*.png")
+
+
+def clear_outputs(out: Path) -> None:
+    """Remove a previous run's files so that the folder holds one run only."""
+    for pattern in OUTPUTS:
+        for stale in out.glob(pattern):
+            stale.unlink()
+
+
+def describe_step(seed: int, rec: StepRecord) -> str:
+    if rec.refused:
+        outcome = "refused: " + rec.refused
+    else:
+        outcome = "pulled" if rec.grasped else "missed the rope"
+    return (f"  episode {seed} step {rec.step}: agent {rec.agent} grasp ({rec.grasp_world[0]:+.2f}, "
+            f"{rec.grasp_world[1]:+.2f}) -> pull ({rec.pull_world[-1][0]:+.2f}, {rec.pull_world[-1][1]:+.2f}), "
+            f"{outcome}; box to target {rec.distance:.3f} m")
+
+
+def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds: list[int], out: Path,
+                 console: Console) -> dict:
+    clear_outputs(out)
+    results: list[EpisodeResult] = []
+    reach = settings.workspace.horizontal_reach(settings.grasp_height)
+    try:
+        with EventLog(out / "events.jsonl") as log, Progress(
+            TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
+            TimeElapsedColumn(), console=console, transient=True, disable=len(seeds) == 1,
+        ) as progress:
+            bar = progress.add_task("episodes", total=len(seeds))
+            for seed in seeds:
+                with open_episode(request, settings, seed) as rig:
+                    result = run_episode(rig, policy, settings, seed, log,
+                                         on_step=lambda rec, seed=seed: console.print(describe_step(seed, rec)))
+                results.append(result)
+                plot_episode(result, reach, settings.stop_distance, settings.success_distance,
+                             out / f"episode_{seed:04d}.png")
+                verdict = "[green]success[/]" if result.success else "[red]failure[/]"
+                console.print(f"episode {seed}: {verdict} after {result.steps} steps ({result.reason}), "
+                              f"final offset {result.final_offset:.3f} m")
+                progress.advance(bar)
+    finally:  # on any way out, keep what the finished episodes showed
+        summary = summarise(results)
+        summary["episodes_requested"] = len(seeds)
+        if results:
+            write_json(out / "summary.json", summary)
+    return summary
