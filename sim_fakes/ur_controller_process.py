@@ -1,0 +1,152 @@
+"""The UR controller emulator in a child process, driven from tests and benchmarks.
+
+Why a process: ur-rtde's Python bindings keep the GIL while they block (the receive constructor
+waiting for its first package, a synchronous moveL), so an emulator thread in the client's own
+interpreter would never run. The child serves the ports; the parent injects faults and reads the
+emulated arm's state over a pipe. stop() always ends the child (terminate, then kill).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+
+# What the parent may ask for: fault injection and state; nothing else crosses the pipe.
+_ACTIONS = ("protective_stop", "emergency_stop", "release_emergency_stop", "stop_program",
+            "drop_connection", "restore_connection")
+START_TIMEOUT_S = 20.0
+CALL_TIMEOUT_S = 5.0
+
+
+def _child(conn, host: str, robotiq: bool, unlock_delay_s: float) -> None:
+    from sim_fakes.ur_controller import URControllerEmulator
+
+    try:
+        emu = URControllerEmulator(host, robotiq=robotiq, unlock_delay_s=unlock_delay_s).start()
+    except Exception as exc:  # noqa: BLE001 - reported to the parent as text
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        return
+    conn.send(("ready", None))
+    try:
+        while True:
+            if not conn.poll(0.1):
+                continue
+            action, args = conn.recv()
+            if action == "quit":
+                break
+            if action in _ACTIONS:
+                getattr(emu, action)()
+                conn.send(("ok", None))
+            elif action == "state":
+                conn.send(("ok", _state(emu)))
+            elif action == "gripper_object":
+                emu.gripper.object_at = args
+                conn.send(("ok", None))
+            else:
+                conn.send(("error", f"unknown action {action!r}"))
+    except (EOFError, OSError):
+        pass  # the parent is gone
+    finally:
+        emu.stop()
+
+
+def _state(emu) -> dict:
+    with emu._lock:  # noqa: SLF001 - a consistent picture for the parent
+        return {
+            "q": emu.q.tolist(),
+            "tcp_pose": emu.tcp_pose().tolist(),
+            "tcp_offset": emu.T_flange_tcp.tolist(),
+            "payload_kg": emu.payload_kg,
+            "moving": emu.motion is not None,
+            "runtime_state": emu.runtime_state,
+            "safety_mode": emu.safety_mode,
+            "robot_mode": emu.robot_mode,
+            "commands": list(emu.commands),
+            "dashboard_log": list(emu.dashboard_log),
+            "programs": list(emu.programs),
+            "gripper_position": None if emu.gripper is None else emu.gripper.position,
+        }
+
+
+class EmulatorProcess:
+    """`with EmulatorProcess("127.0.0.2") as robot: ...`; robot.protective_stop(), robot.state()."""
+
+    def __init__(self, host: str = "127.0.0.2", robotiq: bool = False, unlock_delay_s: float = 5.0):
+        self.host = host
+        self._args = (host, robotiq, unlock_delay_s)
+        self._proc = None
+        self._conn = None
+
+    def start(self) -> "EmulatorProcess":
+        ctx = mp.get_context("spawn")  # never fork a process that runs threads
+        self._conn, child_end = ctx.Pipe()
+        self._proc = ctx.Process(target=_child, args=(child_end, *self._args), daemon=True)
+        self._proc.start()
+        child_end.close()
+        if not self._conn.poll(START_TIMEOUT_S):
+            self.stop()
+            raise RuntimeError(f"the UR controller emulator on {self.host} did not start")
+        status, detail = self._conn.recv()
+        if status != "ready":
+            self.stop()
+            raise RuntimeError(f"the UR controller emulator on {self.host} failed: {detail}")
+        return self
+
+    def _call(self, action: str, args=None):
+        self._conn.send((action, args))
+        if not self._conn.poll(CALL_TIMEOUT_S):
+            raise RuntimeError(f"the UR controller emulator on {self.host} did not answer {action}")
+        status, value = self._conn.recv()
+        if status != "ok":
+            raise RuntimeError(value)
+        return value
+
+    def state(self) -> dict:
+        return self._call("state")
+
+    def set_gripper_object(self, position: int | None) -> None:
+        """Where closing fingers meet the rope (0..255), or None for an empty grasp."""
+        self._call("gripper_object", position)
+
+    # Faults (URControllerEmulator documents what each one does to the emulated arm).
+    def protective_stop(self) -> None:
+        self._call("protective_stop")
+
+    def emergency_stop(self) -> None:
+        self._call("emergency_stop")
+
+    def release_emergency_stop(self) -> None:
+        self._call("release_emergency_stop")
+
+    def stop_program(self) -> None:
+        self._call("stop_program")
+
+    def drop_connection(self) -> None:
+        self._call("drop_connection")
+
+    def restore_connection(self) -> None:
+        self._call("restore_connection")
+
+    def stop(self) -> None:
+        if self._proc is None:
+            return
+        try:
+            if self._proc.is_alive():
+                self._conn.send(("quit", None))
+        except (OSError, BrokenPipeError):
+            pass
+        self._proc.join(timeout=5.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=2.0)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(timeout=2.0)
+        self._conn.close()
+        self._proc = None
+
+    def __enter__(self) -> "EmulatorProcess":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+

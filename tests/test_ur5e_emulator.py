@@ -1,0 +1,215 @@
+"""The unmodified ur-rtde client against the loopback UR controller emulator (no mocks).
+
+The emulator runs in a child process (ur-rtde keeps the GIL while it blocks). A hang cannot be
+timed out from Python while the client holds the GIL, so faulthandler's C watchdog ends the test
+run with a traceback instead of letting it hang.
+"""
+
+import faulthandler
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from sim_fakes.ur_controller import URControllerEmulator
+from sim_fakes.ur_controller_process import EmulatorProcess
+
+HOST = "127.0.0.2"
+
+
+@pytest.fixture(autouse=True)
+def hang_guard():
+    faulthandler.dump_traceback_later(90, exit=True)
+    yield
+    faulthandler.cancel_dump_traceback_later()
+
+
+@pytest.fixture(scope="module")
+def robot():
+    with EmulatorProcess(HOST, unlock_delay_s=0.5) as emu:
+        yield emu
+
+
+@pytest.fixture(scope="module")
+def clients(robot):
+    import rtde_control
+    import rtde_receive
+
+    r = rtde_receive.RTDEReceiveInterface(HOST)
+    c = rtde_control.RTDEControlInterface(HOST)
+    yield c, r
+    c.stopScript()
+    c.disconnect()
+    r.disconnect()
+
+
+def _wait(predicate, timeout=3.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def test_receive_interface_streams_the_arm_state(clients, robot):
+    c, r = clients
+    t0 = r.getTimestamp()
+    assert _wait(lambda: r.getTimestamp() > t0 + 0.05)
+    assert r.getRobotMode() == 7 and r.getSafetyMode() == 1  # RUNNING, NORMAL
+    assert np.allclose(r.getActualQ(), robot.state()["q"], atol=1e-6)
+    assert c.isProgramRunning()
+
+
+def test_moveL_moves_the_arm_and_the_tcp_reads_back_within_1mm(clients, robot):
+    c, r = clients
+    c.setTcp([0, 0, 0.17, 0, 0, 0])
+    assert np.allclose(c.getTCPOffset(), [0, 0, 0.17, 0, 0, 0])
+    start = r.getActualTCPPose()
+    goal = list(start)
+    goal[0] += 0.04
+    goal[2] -= 0.05
+    assert c.moveL(goal, 0.25, 1.0)
+    assert _wait(lambda: np.linalg.norm(np.subtract(r.getActualTCPPose()[:3], goal[:3])) < 1e-3)
+    emulated = np.array(robot.state()["tcp_pose"])
+    assert np.linalg.norm(emulated[:3, 3] - goal[:3]) < 1e-3
+    c.moveL(start, 0.25, 1.0)
+
+
+def test_moveJ_ik_fk_posetrans_and_issteady(clients):
+    c, r = clients
+    q = r.getActualQ()
+    q_goal = list(q)
+    q_goal[5] += 0.2
+    assert c.moveJ(q_goal, 1.0, 2.0)
+    assert _wait(lambda: np.allclose(r.getActualQ(), q_goal, atol=1e-4))
+    pose = c.getForwardKinematics()
+    assert np.allclose(pose[:3], r.getActualTCPPose()[:3], atol=1e-4)
+    q_ik = c.getInverseKinematics(pose)
+    assert np.allclose(c.getForwardKinematics(q_ik, [0, 0, 0.17, 0, 0, 0])[:3], pose[:3], atol=1e-4)
+    moved = c.poseTrans(pose, [0, 0, 0.01, 0, 0, 0])  # 1 cm along the tool's z (pointing down)
+    assert moved[2] == pytest.approx(pose[2] - 0.01, abs=1e-6)
+    assert c.isSteady()
+    assert c.moveJ(q, 1.0, 2.0)
+
+
+def test_async_moveL_is_stopped_by_stopL_short_of_its_goal(clients, robot):
+    c, r = clients
+    start = r.getActualTCPPose()
+    goal = list(start)
+    goal[1] += 0.15
+    assert c.moveL(goal, 0.1, 0.5, True)
+    assert _wait(lambda: robot.state()["moving"])
+    c.stopL(2.0)
+    assert _wait(lambda: not robot.state()["moving"])
+    assert r.getActualTCPPose()[1] < goal[1] - 0.02
+    c.moveL(start, 0.25, 1.0)
+
+
+def test_speedL_and_servoJ_move_the_arm(clients):
+    c, r = clients
+    z0 = r.getActualTCPPose()[2]
+    c.speedL([0, 0, 0.05, 0, 0, 0], 0.5, 0.0)
+    assert _wait(lambda: r.getActualTCPPose()[2] > z0 + 0.005)
+    c.speedStop(2.0)
+    q = r.getActualQ()
+    for _ in range(50):
+        q[5] += 0.002
+        c.servoJ(q, 0.5, 0.5, 0.002, 0.1, 300)
+        time.sleep(0.002)
+    c.servoStop(2.0)
+    assert _wait(lambda: abs(r.getActualQ()[5] - q[5]) < 1e-3)
+
+
+def test_dashboard_answers_as_ur_does(robot):
+    import dashboard_client
+
+    d = dashboard_client.DashboardClient(HOST)
+    d.connect()
+    try:
+        assert d.robotmode() == "Robotmode: RUNNING"
+        assert d.safetymode() == "Safetymode: NORMAL"
+        assert d.isInRemoteControl()
+        assert d.polyscopeVersion().startswith("5.")  # the client parses "URSoftware 5.x..."
+    finally:
+        d.disconnect()
+
+
+def test_protective_stop_then_unlock_through_the_dashboard():
+    import dashboard_client
+    import rtde_control
+    import rtde_receive
+
+    with EmulatorProcess("127.0.0.6", unlock_delay_s=0.5) as robot:
+        r = rtde_receive.RTDEReceiveInterface("127.0.0.6")
+        c = rtde_control.RTDEControlInterface("127.0.0.6")
+        d = dashboard_client.DashboardClient("127.0.0.6")
+        d.connect()
+        try:
+            goal = r.getActualTCPPose()
+            goal[1] += 0.2
+            c.moveL(goal, 0.05, 0.5, True)
+            robot.protective_stop()
+            assert _wait(r.isProtectiveStopped)
+            assert not robot.state()["moving"]
+            assert _wait(lambda: not c.isProgramRunning())
+            time.sleep(0.6)  # the emulator's unlock delay (5 s on a real controller)
+            d.unlockProtectiveStop()
+            assert _wait(lambda: not r.isProtectiveStopped())
+            assert c.reuploadScript()
+            assert _wait(c.isProgramRunning)
+        finally:
+            c.disconnect()
+            r.disconnect()
+            d.disconnect()
+
+
+def test_emergency_stop_is_reported():
+    import rtde_receive
+
+    with EmulatorProcess("127.0.0.7") as robot:
+        r = rtde_receive.RTDEReceiveInterface("127.0.0.7")
+        try:
+            robot.emergency_stop()
+            assert _wait(r.isEmergencyStopped)
+            assert r.getRobotMode() == 3  # POWER_OFF
+        finally:
+            r.disconnect()
+
+
+def test_dropped_connection_stops_the_stream():
+    import rtde_receive
+
+    with EmulatorProcess("127.0.0.8") as robot:
+        r = rtde_receive.RTDEReceiveInterface("127.0.0.8")
+        try:
+            robot.drop_connection()
+            time.sleep(0.05)
+            t = r.getTimestamp()
+            time.sleep(0.3)
+            assert r.getTimestamp() == t
+        finally:
+            r.disconnect()
+
+
+def test_two_arms_on_distinct_loopback_addresses():
+    import rtde_receive
+
+    with EmulatorProcess("127.0.0.9"), EmulatorProcess("127.0.0.10"):
+        a = rtde_receive.RTDEReceiveInterface("127.0.0.9")
+        b = rtde_receive.RTDEReceiveInterface("127.0.0.10")
+        try:
+            assert _wait(lambda: a.getTimestamp() > 0.01 and b.getTimestamp() > 0.01)
+        finally:
+            a.disconnect()
+            b.disconnect()
+
+
+def test_only_loopback_addresses_and_clean_shutdown():
+    with pytest.raises(ValueError, match="loopback"):
+        URControllerEmulator("10.1.2.3")
+    emu = URControllerEmulator("127.0.0.11").start()
+    emu.stop()
+    with pytest.raises(OSError):  # nothing listens any more
+        socket.create_connection(("127.0.0.11", 30004), timeout=1.0).close()
