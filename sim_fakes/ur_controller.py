@@ -137,6 +137,7 @@ class URControllerEmulator:
         self.motion = None
         self.motion_async = False
         self.motion_count = 0  # moves started: the async operation id
+        self.last_move: dict | None = None  # what the last moveL/moveJ asked for, for tests
         # Control-script registers (UR_PROTOCOLS.md, "Handshake per command").
         self.reg_base = 0  # 24 with the client's UPPER_RANGE_REGISTERS flag
         self.in_int = [0] * 64
@@ -416,6 +417,7 @@ class URControllerEmulator:
             self.motion = linear_motion(self.q, pose_to_matrix(target), speed, acc, self.T_flange_tcp)
         self.motion_count += 1
         self.motion_async = asynchronous
+        self.last_move = {"cmd": cmd, "speed": float(speed), "acceleration": float(acc)}
         if asynchronous:
             return True
         self.busy_cmd = cmd

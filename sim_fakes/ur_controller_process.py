@@ -57,6 +57,7 @@ def _state(emu) -> dict:
             "tcp_offset": emu.T_flange_tcp.tolist(),
             "payload_kg": emu.payload_kg,
             "moving": emu.motion is not None,
+            "last_move": emu.last_move,
             "runtime_state": emu.runtime_state,
             "safety_mode": emu.safety_mode,
             "robot_mode": emu.robot_mode,

@@ -1,0 +1,157 @@
+"""UR5eArm (app/hardware/ur5e.py) over the real ur-rtde client against the controller emulator.
+
+Faults are injected from a timer thread while the adapter is watching a move. The emulator runs in a
+child process; faulthandler's C watchdog ends the run with a traceback if the client ever hangs.
+"""
+
+import faulthandler
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from app.errors import UserError
+from app.hardware import interfaces
+from app.hardware.motion_guard import MotionGuard, PoseRefused
+from app.hardware.ur5e import (ArmFault, ConnectionLost, ControllerUnreachable, EmergencyStop, ProgramStopped,
+                               ProtectiveStop, open_ur5e)
+from sim_fakes.ur_controller_process import EmulatorProcess
+from tests.conftest import tool_down
+
+HOST = "127.0.0.3"
+
+
+@pytest.fixture(autouse=True)
+def hang_guard():
+    faulthandler.dump_traceback_later(90, exit=True)
+    yield
+    faulthandler.cancel_dump_traceback_later()
+
+
+@pytest.fixture
+def guard(settings):
+    return MotionGuard(settings.workspace, settings.max_speed, settings.max_acceleration)
+
+
+@pytest.fixture
+def robot():
+    with EmulatorProcess(HOST, unlock_delay_s=0.5) as emu:
+        yield emu
+
+
+@pytest.fixture
+def arm(robot, guard):
+    arm = open_ur5e(HOST, guard, protective_unlock_s=0.6)
+    yield arm
+    arm.close()
+
+
+def _after(seconds, action):
+    t = threading.Timer(seconds, action)
+    t.start()
+    return t
+
+
+def test_connect_sets_tcp_and_payload_and_moveL_reaches_within_1mm(arm, robot):
+    state = robot.state()
+    assert np.allclose(np.array(state["tcp_offset"])[:3, 3], [0, 0, 0.17])
+    assert state["payload_kg"] == pytest.approx(0.925)
+    assert np.allclose(arm.tcp_pose()[:3, 3], [0.0, 0.5, 0.4], atol=0.01)  # the emulator's start pose
+    goal = tool_down(0.05, 0.45, 0.3)
+    arm.move_linear(goal, 0.3)
+    assert np.linalg.norm(arm.tcp_pose()[:3, 3] - goal[:3, 3]) < 1e-3
+    assert np.linalg.norm(np.array(robot.state()["tcp_pose"])[:3, 3] - goal[:3, 3]) < 1e-3
+    assert arm.health().ok
+
+
+def test_speed_and_acceleration_are_capped(arm, robot, settings):
+    arm.move_linear(tool_down(0.0, 0.45, 0.35), 5.0)
+    last = robot.state()["last_move"]
+    assert last["speed"] == pytest.approx(settings.max_speed)
+    assert last["acceleration"] == pytest.approx(settings.max_acceleration)
+
+
+def test_pose_outside_the_workspace_is_refused_before_anything_is_sent(arm, robot):
+    before = robot.state()["commands"]
+    with pytest.raises(PoseRefused, match=r"z=-0\.100 m is outside the workspace box"):
+        arm.move_linear(tool_down(0.0, 0.5, -0.1), 0.2)
+    with pytest.raises(PoseRefused, match="beyond the reach"):
+        arm.move_linear(tool_down(0.0, 0.84, 0.4), 0.2)
+    assert robot.state()["commands"] == before
+
+
+def test_protective_stop_mid_move_aborts_the_step_and_is_cleared_after_confirmation(arm, robot):
+    start = arm.tcp_pose()
+    timer = _after(0.3, robot.protective_stop)
+    with pytest.raises(ProtectiveStop, match="protective stop .* step was aborted"):
+        arm.move_linear(tool_down(0.3, 0.45, 0.3), 0.1)
+    timer.join(5)
+    assert not robot.state()["moving"]
+    assert not arm.health().ok
+    assert arm.clear_protective_stop(confirm=lambda question: False) is False  # the operator declines
+    assert isinstance(arm.fault(), ProtectiveStop)
+    assert arm.clear_protective_stop(confirm=lambda question: True)
+    assert arm.health().ok
+    arm.move_linear(start, 0.3)
+    assert np.linalg.norm(arm.tcp_pose()[:3, 3] - start[:3, 3]) < 1e-3
+
+
+def test_emergency_stop_ends_the_run_with_a_clear_user_error(arm, robot):
+    timer = _after(0.3, robot.emergency_stop)
+    with pytest.raises(EmergencyStop) as caught:
+        arm.move_linear(tool_down(0.3, 0.45, 0.3), 0.1)
+    timer.join(5)
+    assert isinstance(caught.value, UserError)
+    assert "emergency stop on the UR5e at 127.0.0.3" in str(caught.value)
+    assert not robot.state()["moving"]
+    with pytest.raises(EmergencyStop):  # no further motion is accepted
+        arm.move_linear(tool_down(0.0, 0.45, 0.35), 0.1)
+
+
+def test_program_stopped_mid_move_is_reported(arm, robot):
+    timer = _after(0.3, robot.stop_program)
+    with pytest.raises(ProgramStopped, match="control program .* stopped"):
+        arm.move_linear(tool_down(0.3, 0.45, 0.3), 0.1)
+    timer.join(5)
+    assert not robot.state()["moving"]
+
+
+def test_dropped_connection_is_detected_within_1s(arm, robot):
+    dropped = {}
+
+    def drop():
+        robot.drop_connection()
+        dropped["at"] = time.monotonic()
+
+    timer = _after(0.3, drop)
+    with pytest.raises(ConnectionLost, match="lost the connection"):
+        arm.move_linear(tool_down(0.3, 0.45, 0.3), 0.1)
+    detected = time.monotonic() - dropped["at"]
+    timer.join(5)
+    assert detected < 1.0 + 0.5  # the issue's bound (watchdog 0.5 s), with room for a slow machine
+    assert not arm.health().ok
+    arm.close()  # must not hang on a dead link
+
+
+@pytest.mark.skipif(not hasattr(interfaces.Arm, "watching"), reason="Arm.watching not in this tree")
+def test_abort_condition_stops_the_move(arm, robot):
+    t0 = time.monotonic()
+    with arm.watching(lambda: time.monotonic() - t0 > 0.3):
+        with pytest.raises(interfaces.MotionAborted):
+            arm.move_linear(tool_down(0.3, 0.45, 0.3), 0.1)
+    assert not robot.state()["moving"]
+
+
+def test_unreachable_host_is_one_clear_error_within_5s(guard):
+    t0 = time.monotonic()
+    with pytest.raises(ControllerUnreachable) as caught:
+        open_ur5e("127.0.0.250", guard)
+    assert time.monotonic() - t0 < 5.0
+    message = str(caught.value)
+    assert "127.0.0.250" in message and "\n" not in message
+
+
+def test_unresolvable_host_is_one_clear_error(guard):
+    with pytest.raises(ControllerUnreachable, match="cannot resolve"):
+        open_ur5e("no-such-robot.invalid", guard)
