@@ -33,6 +33,17 @@ class PolicyName(str, Enum):
     g_tda = "g-tda"
 
 
+class HumanPartner(str, Enum):
+    none = "none"
+    sim = "sim"
+
+
+class HumanBehaviour(str, Enum):
+    cooperative = "cooperative"
+    idle = "idle"
+    erratic = "erratic"
+
+
 def _prepare_out(out: Path) -> Path:
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -59,6 +70,12 @@ def run(
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of the first episode; episode i uses seed+i."),
     policy: PolicyName = typer.Option(PolicyName.tda, "--policy", help="Which policy decides the actions."),
     out: Path = typer.Option(Path("runs/latest"), "--out", help="Folder for summary.json, events.jsonl, PNGs."),
+    human: HumanPartner = typer.Option(HumanPartner.none, "--human",
+                                       help="A human partner with priority: sim is the simulated one (--fake)."),
+    human_behaviour: HumanBehaviour = typer.Option(HumanBehaviour.cooperative, "--human-behaviour",
+                                                   help="How the simulated human acts."),
+    human_timeout: float = typer.Option(5.0, "--human-timeout", min=0.5, max=120.0,
+                                        help="Seconds the human must be idle before a robot acts."),
 ) -> None:
     """Run goal-reaching episodes and report SR, SO, FO and SC."""
     from app.policy.tda import POLICIES
@@ -73,17 +90,30 @@ def run(
             raise UserError(f"--robot {robot!r} is not supported; the supported robot is ur5e")
         if camera != "d455":
             raise UserError(f"--camera {camera!r} is not supported; the supported camera is d455")
-    request = RigRequest(fake=fake, robot=robot, camera=camera, n_agents=agents)
+    if human is HumanPartner.sim and not fake:
+        raise UserError("--human sim is the simulated partner of the fake world: add --fake")
+    request = RigRequest(fake=fake, robot=robot, camera=camera, n_agents=agents,
+                         human=None if human is HumanPartner.none else human.value,
+                         human_behaviour=human_behaviour.value)
     settings = Settings()
     if not fake:
         open_episode(request, settings, seed)  # says clearly what is missing on real hardware
     out = _prepare_out(out)
     chosen = POLICIES[policy.value](settings.grasp_height, settings.pull_height, settings.reach_margin)
+    partner = f", human partner {human.value} ({human_behaviour.value}, {human_timeout:g} s timeout)" \
+        if human is not HumanPartner.none else ""
     console.print(f"[bold]deri run[/] {'fake MuJoCo world' if fake else robot}: {agents} agents, "
-                  f"{episodes} episode(s) from seed {seed}, policy {chosen.name}, output in {out}")
-    summary = run_episodes(request, settings, chosen, list(range(seed, seed + episodes)), out, console)
+                  f"{episodes} episode(s) from seed {seed}, policy {chosen.name}{partner}, output in {out}")
+    summary = run_episodes(request, settings, chosen, list(range(seed, seed + episodes)), out, console,
+                           human_timeout)
     _print_summary(summary, chosen.name)
     console.print(f"wrote {out / 'summary.json'}, {out / 'events.jsonl'} and {len(summary['episodes'])} PNG(s)")
+
+
+from app.cli_hw import hw_app, sim_controller  # noqa: E402 - ur_rtde loads only inside the commands
+
+app.add_typer(hw_app, name="hw")
+app.command("sim-controller")(sim_controller)
 
 
 def _print_summary(summary: dict, policy: str) -> None:

@@ -6,12 +6,14 @@ cameras perceive; where a simulator knows the truth, metrics and plots use it in
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
 from app.event_log import EventLog
+from app.hardware.interfaces import MotionAborted
 from app.hardware.motion_guard import PoseRefused
 from app.igp import execute_igp, retreat
 from app.perception.geometry import transform
@@ -20,7 +22,10 @@ from app.perception.state import perceive
 from app.policy.types import AgentObservation, IGPAction, Observation, Policy
 from app.rig import Rig
 from app.settings import Settings
-from app.termination import NO_ACTION, OBJECT_OUT_OF_VIEW, STEP_LIMIT, AgentStatus, check_termination
+from app.termination import (
+    HUMAN_KEPT_ACTING, NO_ACTION, OBJECT_OUT_OF_VIEW, STEP_LIMIT, AgentStatus, check_termination,
+)
+from app.turn_taking import HumanKeptActing, TurnTaking
 
 
 @dataclass
@@ -32,6 +37,7 @@ class StepRecord:
     pull_world: list[list[float]]
     grasped: bool
     refused: str | None
+    aborted: bool  # stopped because the human partner started acting
     box_before: list[float]
     box_after: list[float]
     distance: float
@@ -80,6 +86,26 @@ def _ropes_world(rig: Rig, obs: Observation) -> list[list[list[float]]]:
     return [transform(a.T_world_base, a.view.rope_points_base)[:, :2].tolist() for a in obs.agents]
 
 
+def _begin_turn(rig: Rig, settings: Settings, turns: TurnTaking | None, log: EventLog, seed: int) -> bool:
+    """Wait for the robots' turn (when a human partner takes part), then bring every arm out of the
+    cameras' view. False when the human interrupted the retreat: the turn is theirs again."""
+    if turns is not None:
+        record = turns.wait_for_turn()
+        for start, end, reasons in record.activity:
+            log.write({"type": "human", "episode_seed": seed, "start": start, "end": end, "reasons": list(reasons)})
+    try:
+        for agent in rig.agents:
+            with _watched(agent.arm, turns):
+                retreat(agent.arm, settings)
+    except MotionAborted:
+        return False
+    return True
+
+
+def _watched(arm, turns: TurnTaking | None):
+    return arm.watching(turns.human_active) if turns is not None else nullcontext()
+
+
 def run_episode(
     rig: Rig,
     policy: Policy,
@@ -88,10 +114,12 @@ def run_episode(
     log: EventLog,
     thresholds: ColourThresholds | None = None,
     on_step: Callable[[StepRecord], None] | None = None,
+    turns: TurnTaking | None = None,
 ) -> EpisodeResult:
+    """One episode; with `turns`, every robot action waits for the human partner's idle timeout."""
     thresholds = thresholds or ColourThresholds()
     target = np.asarray(rig.target_world, dtype=float)
-    for agent in rig.agents:  # start every arm out of the camera's view
+    for agent in rig.agents:  # arms start out of the cameras' view
         retreat(agent.arm, settings)
     obs = observe(rig, settings, thresholds)
     box = _box_xy(rig, obs)
@@ -108,18 +136,27 @@ def run_episode(
     true_distances = [float(np.linalg.norm(box - target))] if box is not None else []
     result.box_path.append(box.tolist() if box is not None else [np.nan, np.nan])
     perceived = [float(np.linalg.norm(obs.box_world - target))] if obs.box_world is not None else []
-    reason = None
-    if obs.box_world is None:
-        reason = OBJECT_OUT_OF_VIEW
+    reason = None if obs.box_world is not None else OBJECT_OUT_OF_VIEW
     while reason is None:
         if result.steps >= settings.max_steps:
             reason = STEP_LIMIT
             break
+        if turns is not None:
+            try:
+                if not _begin_turn(rig, settings, turns, log, seed):
+                    continue
+            except HumanKeptActing:
+                reason = HUMAN_KEPT_ACTING
+                break
+            obs = observe(rig, settings, thresholds)  # the human may have moved things
+            if obs.box_world is None:
+                reason = OBJECT_OUT_OF_VIEW
+                break
         action = policy.decide(obs)
         if action is None:
             reason = NO_ACTION
             break
-        record = _execute(rig, action, settings, obs, result.steps + 1)
+        record = _execute(rig, action, settings, obs, result.steps + 1, turns)
         result.steps += 1
         obs = observe(rig, settings, thresholds)
         box_after = _box_xy(rig, obs)
@@ -151,14 +188,19 @@ def run_episode(
     return result
 
 
-def _execute(rig: Rig, action: IGPAction, settings: Settings, obs: Observation, step: int) -> StepRecord:
+def _execute(rig: Rig, action: IGPAction, settings: Settings, obs: Observation, step: int,
+             turns: TurnTaking | None) -> StepRecord:
     agent = rig.agents[action.agent]
     before = _box_xy(rig, obs)
     world = obs.agents[action.agent]
     refused = None
-    grasped = False
+    grasped = aborted = False
     try:
-        grasped = execute_igp(agent.arm, agent.gripper, rig.clock, action, settings).grasped
+        with _watched(agent.arm, turns):
+            grasped = execute_igp(agent.arm, agent.gripper, rig.clock, action, settings).grasped
+    except MotionAborted:  # the human took over: let go of the rope, stay still, hand the turn back
+        aborted = True
+        agent.gripper.open()
     except PoseRefused as exc:  # the step is lost, the episode goes on; the arm is already stopped
         refused = str(exc)
         agent.arm.stop()
@@ -172,6 +214,7 @@ def _execute(rig: Rig, action: IGPAction, settings: Settings, obs: Observation, 
         pull_world=[world.to_world(p).tolist() for p in action.pull_path],
         grasped=grasped,
         refused=refused,
+        aborted=aborted,
         box_before=before.tolist() if before is not None else [np.nan, np.nan],
         box_after=[np.nan, np.nan],
         distance=np.nan,

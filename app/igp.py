@@ -53,6 +53,8 @@ def move_to(arm: Arm, settings: Settings, p: np.ndarray, speed: float) -> None:
 def retreat(arm: Arm, settings: Settings) -> None:
     """Lift clear of the rope, then go to the retreat pose out of the camera's view."""
     p = arm.tcp_pose()[:3, 3]
+    if np.linalg.norm(p - np.array(settings.retreat_xyz)) < 1e-3:
+        return
     if p[2] < settings.approach_height:
         arm.move_linear(tool_down_pose(np.array([p[0], p[1], settings.approach_height])), settings.max_speed)
     move_to(arm, settings, np.array(settings.retreat_xyz), settings.max_speed)

@@ -31,6 +31,7 @@ class WorldTruth:
 
     box_position: Callable[[], np.ndarray]
     rope_points: Callable[[int], np.ndarray]
+    human: object | None = None  # the simulated human partner, whose actions tests check against
 
 
 @dataclass
@@ -40,6 +41,7 @@ class Rig:
     target_world: np.ndarray  # (x, y) the box should reach
     truth: WorldTruth | None = None
     on_close: list[Callable[[], None]] = field(default_factory=list)
+    monitors: list[RGBDCamera] = field(default_factory=list)  # cameras watching for a human partner
 
     def stop_all(self) -> None:
         """Stop every arm; called on every way out of a run."""
@@ -69,6 +71,8 @@ class RigRequest:
     robot: str | None = None
     camera: str | None = None
     n_agents: int = 2
+    human: str | None = None  # None: robots only; "sim": the simulated human partner (fake world)
+    human_behaviour: str = "cooperative"
 
 
 def open_episode(request: RigRequest, settings, seed: int) -> Rig:
@@ -76,7 +80,7 @@ def open_episode(request: RigRequest, settings, seed: int) -> Rig:
     if request.fake:
         from sim_fakes.rig import build_fake_rig  # the only import of sim_fakes in app/
 
-        return build_fake_rig(request.n_agents, seed, settings)
+        return build_fake_rig(request, seed, settings)
     raise NotAvailableYet(
         f"--robot {request.robot} --camera {request.camera}: the real UR5e and D455 adapters are not "
         "built yet (tracked in the hardware issue); use --fake for the MuJoCo stand-in"

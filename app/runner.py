@@ -13,8 +13,11 @@ from app.event_log import EventLog, write_json
 from app.metrics import summarise
 from app.plots import plot_episode
 from app.policy.types import Policy
-from app.rig import RigRequest, open_episode
+from app.human_activity import ActivityDetector, KeySignal
+from app.perception.segmentation import ColourThresholds
+from app.rig import Rig, RigRequest, open_episode
 from app.settings import Settings
+from app.turn_taking import DEFAULT_TIMEOUT_S, TurnTaking
 
 OUTPUTS = ("summary.json", "events.jsonl", "episode_*.png")
 
@@ -29,6 +32,8 @@ def clear_outputs(out: Path) -> None:
 def describe_step(seed: int, rec: StepRecord) -> str:
     if rec.refused:
         outcome = "refused: " + rec.refused
+    elif rec.aborted:
+        outcome = "stopped for the human partner"
     else:
         outcome = "pulled" if rec.grasped else "missed the rope"
     return (f"  episode {seed} step {rec.step}: agent {rec.agent} grasp ({rec.grasp_world[0]:+.2f}, "
@@ -36,8 +41,20 @@ def describe_step(seed: int, rec: StepRecord) -> str:
             f"{outcome}; box to target {rec.distance:.3f} m")
 
 
+def turn_taking_for(rig: Rig, request: RigRequest, human_timeout: float) -> TurnTaking | None:
+    """Turn-taking when a human partner takes part: watched through the rig's monitoring cameras
+    (its main cameras if it has none) and, on a real rig, any key pressed in the terminal."""
+    if request.human is None:
+        return None
+    cameras = rig.monitors or [agent.camera for agent in rig.agents]
+    signal = None if request.fake else KeySignal().start()
+    if signal is not None:
+        rig.on_close.append(signal.stop)
+    return TurnTaking(rig.clock, ActivityDetector(cameras, ColourThresholds(), signal), timeout=human_timeout)
+
+
 def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds: list[int], out: Path,
-                 console: Console) -> dict:
+                 console: Console, human_timeout: float = DEFAULT_TIMEOUT_S) -> dict:
     clear_outputs(out)
     results: list[EpisodeResult] = []
     reach = settings.workspace.horizontal_reach(settings.grasp_height)
@@ -50,7 +67,8 @@ def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds:
             for seed in seeds:
                 with open_episode(request, settings, seed) as rig:
                     result = run_episode(rig, policy, settings, seed, log,
-                                         on_step=lambda rec, seed=seed: console.print(describe_step(seed, rec)))
+                                         on_step=lambda rec, seed=seed: console.print(describe_step(seed, rec)),
+                                         turns=turn_taking_for(rig, request, human_timeout))
                 results.append(result)
                 plot_episode(result, reach, settings.stop_distance, settings.success_distance,
                              out / f"episode_{seed:04d}.png")

@@ -12,6 +12,7 @@ ROPES_OUT_OF_VIEW = "ropes-out-of-view"
 NO_ACTION = "no-feasible-action"
 OBJECT_OUT_OF_VIEW = "object-out-of-view"
 STEP_LIMIT = "step-limit"
+HUMAN_KEPT_ACTING = "human-kept-acting"
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from app.hardware import ur5e_kinematics as ur5e
-from app.hardware.interfaces import Arm, ArmHealth
+from app.hardware.interfaces import Arm, ArmHealth, MotionAborted
 from app.hardware.motion_guard import MotionGuard, PoseRefused
 from sim_fakes.world import HOME_Q, TCP_OFFSET, SimWorld
 
@@ -56,6 +56,9 @@ def trapezoid_duration(distance: float, speed: float, acceleration: float) -> fl
     return 2 * t_acc + (distance - speed * t_acc) / speed
 
 
+ABORT_POLL_PERIOD = 0.5  # s of simulation between checks of the watch condition during a motion
+
+
 class FakeArm(Arm):
     def __init__(self, world: SimWorld, agent: int, guard: MotionGuard, start_xyz=(0.0, 0.5, 0.4)):
         super().__init__(guard)
@@ -69,6 +72,7 @@ class FakeArm(Arm):
             raise ValueError(f"the fake arm cannot start at {start_xyz}: no joint solution")
         self.q = q
         self.gripper_opening = 0.085
+        self.motions: list[tuple[float, float, bool]] = []  # (start, end, aborted), sim time: the truth tests check
         self.world.pose_arm(agent, self.q, self.gripper_opening)
 
     def tcp_pose(self) -> np.ndarray:
@@ -94,18 +98,53 @@ class FakeArm(Arm):
 
         turning = bool(np.linalg.norm(turn) > 1e-9)
 
-        def follow(t: float) -> None:  # runs every physics step: keep it lean
-            s = trapezoid_progress(t - t0, path, speed, acceleration) / path
+        def pose_at(distance: float) -> np.ndarray:
+            s = distance / path
             T = T_start.copy()
             if turning:
                 T[:3, :3] = _rotation(s * turn) @ T_start[:3, :3]
             T[:3, 3] += s * delta
-            self._T = T
-            self.world.set_mocap(hand, T_world_base @ T)
+            return T
 
-        self.world.step(duration, on_step=follow)
+        def follow(t: float) -> None:  # runs every physics step: keep it lean
+            self._T = pose_at(trapezoid_progress(t - t0, path, speed, acceleration))
+            self.world.set_mocap(hand, T_world_base @ self._T)
+
+        if self._should_abort():  # never start a motion while the watch condition holds
+            raise MotionAborted("motion not started: the watch condition holds")
+        elapsed = 0.0
+        while elapsed < duration - 1e-9:
+            chunk = min(ABORT_POLL_PERIOD, duration - elapsed)
+            self.world.step(chunk, on_step=follow)
+            elapsed = self.world.time - t0
+            if elapsed < duration - 1e-9 and self._should_abort():
+                self._decelerate(t0, path, speed, acceleration, pose_at, T_world_base)
+                self.motions.append((t0, self.world.time, True))
+                raise MotionAborted("motion stopped: the watch condition came true")
+        self.motions.append((t0, self.world.time, False))
         self._T = T_goal.copy()
         self.q = q_goal
+        self.world.pose_arm(self.agent, self.q, self.gripper_opening)
+
+    def _decelerate(self, t0, path, speed, acceleration, pose_at, T_world_base) -> None:
+        """Brake along the line at the capped acceleration, from where and how fast the TCP is now."""
+        now = self.world.time - t0
+        done = trapezoid_progress(now, path, speed, acceleration)
+        dt = self.world.model.opt.timestep
+        v = (done - trapezoid_progress(now - dt, path, speed, acceleration)) / dt
+        t_brake = v / acceleration
+        t1 = self.world.time
+
+        def brake(t: float) -> None:
+            tau = min(t - t1, t_brake)
+            self._T = pose_at(min(done + v * tau - 0.5 * acceleration * tau * tau, path))
+            self.world.set_mocap(f"hand{self.agent}", T_world_base @ self._T)
+
+        if t_brake > 0:
+            self.world.step(t_brake, on_step=brake)
+        q = ur5e.inverse(self._T, self.q, _tcp_offset())
+        if q is not None:
+            self.q = q
         self.world.pose_arm(self.agent, self.q, self.gripper_opening)
 
     def stop(self) -> None:

@@ -26,8 +26,9 @@ def camera_intrinsics(width: int = IMAGE_WIDTH, height: int = IMAGE_HEIGHT) -> I
 
 
 class FakeRGBDCamera(RGBDCamera):
-    def __init__(self, world: SimWorld, renderer: mujoco.Renderer, agent: int, seed: int):
+    def __init__(self, world: SimWorld, renderer: mujoco.Renderer, agent: int, seed: int, depth: bool = True):
         self.world = world
+        self.depth = depth  # a colour-only view (watching for the human) skips the depth pass
         self.renderer = renderer
         self.camera = f"cam{agent}"
         self.intrinsics = camera_intrinsics(renderer.width, renderer.height)
@@ -38,6 +39,9 @@ class FakeRGBDCamera(RGBDCamera):
         mujoco.mj_forward(m, d)
         self.renderer.update_scene(d, camera=self.camera)
         rgb = self.renderer.render().copy()
+        if not self.depth:
+            empty = np.zeros(rgb.shape[:2], dtype=np.float32)
+            return Frame(self._colour_noise(rgb), empty, self.intrinsics, self.world.time)
         self.renderer.enable_depth_rendering()
         self.renderer.update_scene(d, camera=self.camera)
         depth = self.renderer.render().astype(np.float32)

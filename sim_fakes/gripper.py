@@ -7,11 +7,9 @@ grasp, as on the real robot.
 
 from __future__ import annotations
 
-import numpy as np
-
 from app.hardware.interfaces import Gripper
 from sim_fakes.arm import FakeArm
-from sim_fakes.world import ROPE_LINK_LENGTH, SimWorld
+from sim_fakes.world import SimWorld
 
 GRASP_TOLERANCE = 0.02  # rope axis within this of the fingers' centre (m): 2F-85 fingers span more
 FINGER_TIME = 0.3  # seconds to open or close
@@ -33,34 +31,16 @@ class FakeGripper(Gripper):
 
     def close(self) -> bool:
         self._animate(CLOSED_WIDTH)
-        if self.held is not None:
-            return True
-        m, d = self.world.model, self.world.data
-        hand = m.body(f"hand{self.agent}").id
-        p_tcp = d.xpos[hand]
-        best = None
-        for rope, links in enumerate(self.world.rope_links):
-            for k, body in enumerate(links):
-                R, origin = d.xmat[body].reshape(3, 3), d.xpos[body]
-                s = np.clip((p_tcp - origin) @ R[:, 0], 0.0, ROPE_LINK_LENGTH)
-                closest = origin + s * R[:, 0]
-                dist = float(np.linalg.norm(p_tcp - closest))
-                if dist <= GRASP_TOLERANCE and (best is None or dist < best[0]):
-                    best = (dist, rope, k, closest, s)
-        if best is None:
-            return False
-        _, rope, k, closest, s = best
-        eq = m.equality(f"grasp{self.agent}_{rope}_{k}").id
-        R_hand = d.xmat[hand].reshape(3, 3)
-        m.eq_data[eq, 0:3] = R_hand.T @ (closest - p_tcp)  # anchor on the hand, in its frame
-        m.eq_data[eq, 3:6] = [s, 0.0, 0.0]  # the same point on the link, in the link's frame
-        d.eq_active[eq] = 1
-        self.held = eq
-        return True
+        if self.held is None:
+            tcp = self.world.data.xpos[self.world.model.body(f"hand{self.agent}").id]
+            dist, rope, link, along = self.world.nearest_rope_link(tcp)
+            if dist <= GRASP_TOLERANCE:
+                self.held = self.world.tie(f"grasp{self.agent}_{rope}_{link}", f"hand{self.agent}", rope, link, along)
+        return self.held is not None
 
     def open(self) -> None:
         if self.held is not None:
-            self.world.data.eq_active[self.held] = 0
+            self.world.untie(self.held)
             self.held = None
         self._animate(OPEN_WIDTH)
 

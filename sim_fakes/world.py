@@ -43,6 +43,8 @@ BOX_RGBA = (0.15, 0.55, 0.20, 1)  # green
 INDICATOR_RGBA = (0.75, 0.10, 0.80, 1)  # magenta
 ARM_RGBA = (0.55, 0.58, 0.62, 1)
 FINGER_RGBA = (0.15, 0.15, 0.15, 1)
+GLOVE_RGBA = (0.15, 0.35, 0.90, 1)  # study participants wear blue gloves, a colour nothing else has
+HUMAN_PARK_HEIGHT = 2.5  # a hand up here is above every camera's view
 
 
 def T_base_camera() -> np.ndarray:
@@ -138,7 +140,17 @@ def layout_ropes(scenario: Scenario) -> list[RopeLayout]:
     return layouts
 
 
-def build_mjcf(scenario: Scenario) -> str:
+def _human_xml(n_ropes: int, rope_links: list[int]) -> tuple[str, list[str]]:
+    """A gloved hand with its forearm rising above it, and its (inactive) grasps on every rope link."""
+    body = (f'<body name="human_hand" mocap="true" pos="0 0 {HUMAN_PARK_HEIGHT}">'
+            f'<geom class="glove" type="sphere" size="0.045"/>'
+            f'<geom class="glove" type="capsule" size="0.035" fromto="0 0 0 0 0 0.6"/></body>')
+    equalities = [f'<connect name="human_{r}_{k}" body1="human_hand" body2="rope{r}_{k}" anchor="0 0 0" '
+                  f'active="false"/>' for r in range(n_ropes) for k in range(rope_links[r])]
+    return body, equalities
+
+
+def build_mjcf(scenario: Scenario, with_human: bool = False) -> str:
     depth, width, height = scenario.box_size
     bx, by = scenario.box_xy
     ropes = layout_ropes(scenario)
@@ -181,6 +193,10 @@ def build_mjcf(scenario: Scenario) -> str:
                     f'<connect name="grasp{i}_{r}_{k}" body1="hand{i}" body2="rope{r}_{k}" '
                     f'anchor="0 0 0" active="false"/>'
                 )
+    if with_human:
+        body, grasps = _human_xml(len(ropes), [len(r.points) - 1 for r in ropes])
+        bodies.append(body)
+        equalities.extend(grasps)
     rgba = lambda c: " ".join(str(v) for v in c)  # noqa: E731
     return f"""
 <mujoco model="deri-world">
@@ -203,6 +219,7 @@ def build_mjcf(scenario: Scenario) -> str:
     </default>
     <default class="arm"><geom rgba="{rgba(ARM_RGBA)}" contype="0" conaffinity="0"/></default>
     <default class="finger"><geom rgba="{rgba(FINGER_RGBA)}" contype="0" conaffinity="0"/></default>
+    <default class="glove"><geom rgba="{rgba(GLOVE_RGBA)}" contype="0" conaffinity="0"/></default>
   </default>
   <worldbody>
     <light directional="true" pos="0 0 6" dir="0.2 0.1 -1" diffuse="0.8 0.8 0.8" castshadow="false"/>
@@ -230,9 +247,10 @@ class SimulationDiverged(RuntimeError):
 class SimWorld:
     """One MuJoCo model and its state for one scenario; the fakes act on it."""
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Scenario, with_human: bool = False):
         self.scenario = scenario
-        self.model = mujoco.MjModel.from_xml_string(build_mjcf(scenario))
+        self.model = mujoco.MjModel.from_xml_string(build_mjcf(scenario, with_human))
+        self.actors: list = []  # callables run every physics step, e.g. the simulated human
         self.data = mujoco.MjData(self.model)
         self.n_agents = len(scenario.agents)
         self.T_world_base = [a.T_world_base() for a in scenario.agents]
@@ -262,6 +280,8 @@ class SimWorld:
         for _ in range(n):
             if on_step is not None:
                 on_step(self.data.time)
+            for actor in self.actors:
+                actor(self.data.time)
             mujoco.mj_step(self.model, self.data)
         # MuJoCo resets the state by itself when it diverges; its warning counter is what tells.
         if self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0 or not np.all(np.isfinite(self.data.qpos)):
@@ -294,6 +314,32 @@ class SimWorld:
         T_last = self.body_pose(ids[-1])
         pts.append((T_last @ np.array([ROPE_LINK_LENGTH, 0, 0, 1]))[:3])
         return np.array(pts)
+
+    def nearest_rope_link(self, point: np.ndarray) -> tuple[float, int, int, float]:
+        """(distance, rope, link, position along the link) of the rope axis point nearest `point`."""
+        best = (np.inf, -1, -1, 0.0)
+        for rope, links in enumerate(self.rope_links):
+            for k, body in enumerate(links):
+                R, origin = self.data.xmat[body].reshape(3, 3), self.data.xpos[body]
+                s = float(np.clip((point - origin) @ R[:, 0], 0.0, ROPE_LINK_LENGTH))
+                dist = float(np.linalg.norm(point - (origin + s * R[:, 0])))
+                if dist < best[0]:
+                    best = (dist, rope, k, s)
+        return best
+
+    def tie(self, equality: str, hand: str, rope: int, link: int, along: float) -> int:
+        """Switch on a hand-to-link `connect` at the link point `along` it, anchored where the hand is
+        now, so nothing jumps. Returns the equality id for untie()."""
+        m, d = self.model, self.data
+        eq, hand_id, body = m.equality(equality).id, m.body(hand).id, self.rope_links[rope][link]
+        point = d.xpos[body] + along * d.xmat[body].reshape(3, 3)[:, 0]
+        m.eq_data[eq, 0:3] = d.xmat[hand_id].reshape(3, 3).T @ (point - d.xpos[hand_id])  # hand frame
+        m.eq_data[eq, 3:6] = [along, 0.0, 0.0]  # link frame
+        d.eq_active[eq] = 1
+        return eq
+
+    def untie(self, eq: int) -> None:
+        self.data.eq_active[eq] = 0
 
     def pose_arm(self, agent: int, q: np.ndarray, gripper_opening: float) -> None:
         """Place agent's link capsules, hand and fingers for joint angles q."""

@@ -7,7 +7,9 @@ Poses are 4x4 homogeneous transforms in the arm's base frame, metres and radians
 from __future__ import annotations
 
 import abc
+from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -41,15 +43,33 @@ class ArmHealth:
     message: str = "ok"
 
 
+class MotionAborted(Exception):
+    """A motion was not started, or was stopped early with capped deceleration, because the watch
+    condition (a human partner's activity) came true. The arm is at rest."""
+
+
 class Arm(abc.ABC):
     """A robot arm moving its tool centre point (TCP) on straight lines.
 
     Every motion goes through move_linear, which asks the MotionGuard first: no adapter can send a
-    pose outside the workspace or a speed above the cap.
+    pose outside the workspace or a speed above the cap. Inside `watching(condition)`, adapters poll
+    the condition before and during every motion and stop (MotionAborted) when it holds.
     """
 
     def __init__(self, guard: MotionGuard):
         self.guard = guard
+        self._abort_if: Callable[[], bool] | None = None
+
+    @contextmanager
+    def watching(self, abort_if: Callable[[], bool]) -> Iterator[None]:
+        self._abort_if = abort_if
+        try:
+            yield
+        finally:
+            self._abort_if = None
+
+    def _should_abort(self) -> bool:
+        return self._abort_if is not None and self._abort_if()
 
     def move_linear(self, T_base_tcp: np.ndarray, speed: float) -> None:
         """Move the TCP on a straight line to T_base_tcp at `speed` m/s (capped); blocks until done."""

@@ -178,6 +178,7 @@ class UR5eArm(Arm):
         self._closing = threading.Event()
         self._last_stamp, self._last_change = -1.0, time.monotonic()
         self.protective_stop_at: float | None = None
+        self.trace: list[np.ndarray] | None = None  # set to a list to record TCP positions while moving
         self.T_flange_tcp = pose_to_matrix(c.tcp_offset)
         probe_controller(c.host, c.probe_timeout_s)
         try:
@@ -289,6 +290,8 @@ class UR5eArm(Arm):
                 raise why
             if should_abort():
                 raise self._aborted()
+            if self.trace is not None:
+                self.trace.append(np.array(self._receive.getActualTCPPose()[:3]))
             running = self._control.getAsyncOperationProgressEx().isAsyncOperationRunning()
             still = np.linalg.norm(self._receive.getActualTCPSpeed()[:3]) < 1e-3
             steady = steady + 1 if (not running and still) else 0

@@ -31,11 +31,12 @@ class HSVRange:
 
 @dataclass(frozen=True)
 class ColourThresholds:
-    """Defaults fit the fake world's orange rope, green box and magenta indicator."""
+    """Defaults fit the fake world's orange rope, green box, magenta indicator and blue gloves."""
 
     rope: HSVRange = HSVRange((4, 18), 140, 60)
     object: HSVRange = HSVRange((50, 80), 110, 40)
     indicator: HSVRange = HSVRange((135, 165), 120, 50)
+    hand: HSVRange = HSVRange((100, 125), 120, 50)  # a human partner's gloves; not one of the paper's labels
 
 
 def segment(frame: Frame, thresholds: ColourThresholds) -> np.ndarray:
@@ -46,3 +47,8 @@ def segment(frame: Frame, thresholds: ColourThresholds) -> np.ndarray:
     labels[thresholds.object.mask(hsv)] = OBJECT
     labels[thresholds.indicator.mask(hsv)] = INDICATOR
     return labels
+
+
+def hand_mask(frame: Frame, thresholds: ColourThresholds) -> np.ndarray:
+    """Pixels of a human partner's (gloved) hand."""
+    return thresholds.hand.mask(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2HSV))
