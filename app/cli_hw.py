@@ -44,9 +44,9 @@ def check(
     table.add_row("robot mode", status.robot_mode)
     table.add_row("safety mode", status.safety_mode)
     table.add_row("control program running", "yes" if status.program_running else "no")
-    table.add_row("joints (deg)", "  ".join(f"{np.degrees(q):8.2f}" for q in status.q))
-    p = status.tcp_pose
-    table.add_row("TCP (m, rotation vector rad)", "  ".join(f"{v:.4f}" for v in p))
+    table.add_row("joints (deg)", " ".join(f"{np.degrees(q):.1f}" for q in status.q))
+    table.add_row("TCP xyz (m)", " ".join(f"{v:.4f}" for v in status.tcp_pose[:3]))
+    table.add_row("TCP rotation vector (rad)", " ".join(f"{v:.4f}" for v in status.tcp_pose[3:]))
     console.print(table)
     if move:
         _test_motion(host, distance, speed, yes)

@@ -5,6 +5,9 @@ child process; faulthandler's C watchdog ends the run with a traceback if the cl
 """
 
 import faulthandler
+import socket
+import subprocess
+import sys
 import threading
 import time
 
@@ -155,3 +158,58 @@ def test_unreachable_host_is_one_clear_error_within_5s(guard):
 def test_unresolvable_host_is_one_clear_error(guard):
     with pytest.raises(ControllerUnreachable, match="cannot resolve"):
         open_ur5e("no-such-robot.invalid", guard)
+
+
+def _deri(*args, timeout=60):
+    return subprocess.run([sys.executable, "-c", "from app.cli import main; main()", *args],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_hw_check_reads_and_moves_the_emulated_arm(robot):
+    done = _deri("hw", "check", "--robot", "ur5e", "--host", HOST, "--move", "--yes")
+    assert done.returncode == 0, done.stderr
+    for expected in ("RUNNING", "NORMAL", "joints (deg)", "max tracking error (mm)"):
+        assert expected in done.stdout
+    assert not robot.state()["moving"]
+
+
+def test_hw_check_move_needs_confirmation(robot):
+    done = _deri("hw", "check", "--host", HOST, "--move")
+    assert done.returncode == 1
+    assert "add --yes" in done.stderr and robot.state()["last_move"] is None
+
+
+def test_hw_check_unreachable_host_is_one_line_and_non_zero():
+    t0 = time.monotonic()
+    done = _deri("hw", "check", "--robot", "ur5e", "--host", "127.0.0.252", timeout=30)
+    assert time.monotonic() - t0 < 5.0  # the issue's bound, interpreter start included
+    assert done.returncode == 1
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("deri: error:") and "127.0.0.252" in lines[0]
+
+
+def test_sim_controller_command_serves_the_real_client():
+    import rtde_receive
+
+    server = subprocess.Popen([sys.executable, "-c", "from app.cli import main; main()", "sim-controller",
+                               "--host", "127.0.0.12", "--duration", "6"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 20
+        while True:
+            try:
+                socket.create_connection(("127.0.0.12", 29999), timeout=0.5).close()
+                break
+            except OSError:
+                assert time.monotonic() < deadline and server.poll() is None, "sim-controller did not start"
+                time.sleep(0.1)
+        r = rtde_receive.RTDEReceiveInterface("127.0.0.12")
+        assert r.getRobotMode() == 7
+        r.disconnect()
+        out, err = server.communicate(timeout=30)
+        assert server.returncode == 0, err
+        assert "emulator stopped" in out
+    finally:
+        if server.poll() is None:
+            server.kill()
+            server.wait(5)
