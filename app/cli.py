@@ -76,13 +76,27 @@ def run(
                                                    help="How the simulated human acts."),
     human_timeout: float = typer.Option(5.0, "--human-timeout", min=0.5, max=120.0,
                                         help="Seconds the human must be idle before a robot acts."),
+    session: Optional[Path] = typer.Option(None, "--session",
+                                           help="Record into this study session (from `deri session new`)."),
+    survey: bool = typer.Option(True, "--survey/--no-survey", help="Ask the survey after a session's run."),
 ) -> None:
     """Run goal-reaching episodes and report SR, SO, FO and SC."""
+    params = dict(fake=fake, robot=robot, camera=camera, agents=agents, episodes=episodes, seed=seed,
+                  policy=policy.value, human=human.value, human_behaviour=human_behaviour.value,
+                  human_timeout=human_timeout)
+    execute_run(params, out, session, survey)
+
+
+def execute_run(params: dict, out: Path, session_folder: Path | None, survey: bool,
+                seeds: list[int] | None = None) -> None:
+    """Check the run's parameters, run it (into a study session when given), report it."""
     from app.policy.tda import POLICIES
     from app.rig import RigRequest, open_episode
     from app.runner import run_episodes
+    from app.session import Session
     from app.settings import Settings
 
+    fake, robot, camera, human = params["fake"], params["robot"], params["camera"], params["human"]
     if not fake and robot is None:
         raise UserError("say where to run: --fake for the MuJoCo world, or --robot ur5e --camera d455")
     if not fake:
@@ -90,30 +104,66 @@ def run(
             raise UserError(f"--robot {robot!r} is not supported; the supported robot is ur5e")
         if camera != "d455":
             raise UserError(f"--camera {camera!r} is not supported; the supported camera is d455")
-    if human is HumanPartner.sim and not fake:
+    if human == "sim" and not fake:
         raise UserError("--human sim is the simulated partner of the fake world: add --fake")
-    request = RigRequest(fake=fake, robot=robot, camera=camera, n_agents=agents,
-                         human=None if human is HumanPartner.none else human.value,
-                         human_behaviour=human_behaviour.value)
+    request = RigRequest(fake=fake, robot=robot, camera=camera, n_agents=params["agents"],
+                         human=None if human == "none" else human, human_behaviour=params["human_behaviour"])
     settings = Settings()
     if not fake:
-        open_episode(request, settings, seed)  # says clearly what is missing on real hardware
+        open_episode(request, settings, params["seed"])  # says clearly what is missing on real hardware
+    session = None
+    if session_folder is not None:
+        session = Session(session_folder)
+        _start_session_run(session, params, settings)
+        out = session.folder
     out = _prepare_out(out)
-    chosen = POLICIES[policy.value](settings.grasp_height, settings.pull_height, settings.reach_margin)
-    partner = f", human partner {human.value} ({human_behaviour.value}, {human_timeout:g} s timeout)" \
-        if human is not HumanPartner.none else ""
-    console.print(f"[bold]deri run[/] {'fake MuJoCo world' if fake else robot}: {agents} agents, "
-                  f"{episodes} episode(s) from seed {seed}, policy {chosen.name}{partner}, output in {out}")
-    summary = run_episodes(request, settings, chosen, list(range(seed, seed + episodes)), out, console,
-                           human_timeout)
+    seeds = seeds if seeds is not None else list(range(params["seed"], params["seed"] + params["episodes"]))
+    chosen = POLICIES[params["policy"]](settings.grasp_height, settings.pull_height, settings.reach_margin)
+    partner = f", human partner {human} ({params['human_behaviour']}, {params['human_timeout']:g} s timeout)" \
+        if human != "none" else ""
+    console.print(f"[bold]deri run[/] {'fake MuJoCo world' if fake else robot}: {params['agents']} agents, "
+                  f"{len(seeds)} episode(s) from seed {seeds[0] if seeds else '-'}, policy {chosen.name}{partner}, "
+                  f"output in {out}")
+    try:
+        summary = run_episodes(request, settings, chosen, seeds, out, console, params["human_timeout"], session)
+    except BaseException:
+        if session is not None:
+            session.update(status="interrupted")
+        raise
     _print_summary(summary, chosen.name)
-    console.print(f"wrote {out / 'summary.json'}, {out / 'events.jsonl'} and {len(summary['episodes'])} PNG(s)")
+    console.print(f"wrote {out / 'summary.json'}, {out / 'events.jsonl'} and the episode PNG(s)")
+    if session is not None:
+        session.update(status="run complete")
+        if survey and session.survey() is None:
+            from app.cli_session import ask_survey
+
+            ask_survey(session)
+
+
+def _start_session_run(session, params: dict, settings) -> None:
+    """Record what a session runs with (once), so that it can be resumed and audited."""
+    from dataclasses import asdict
+
+    from app.session import content_hash
+
+    meta = session.meta()
+    if not meta.get("consent", {}).get("given"):
+        raise UserError(f"{session.folder}: no consent recorded; nothing is run or recorded")
+    if "run" not in meta:
+        session.update(run=params, seeds=list(range(params["seed"], params["seed"] + params["episodes"])),
+                       config_hash=content_hash(asdict(settings)),
+                       calibration_hash=content_hash("simulator truth" if params["fake"] else "per-agent files"),
+                       hardware={"robot": params["robot"] or "fake", "camera": params["camera"] or "fake",
+                                 "serials": []})
+    session.update(status="running")
 
 
 from app.cli_hw import hw_app, sim_controller  # noqa: E402 - ur_rtde loads only inside the commands
+from app.cli_session import session_app  # noqa: E402
 
 app.add_typer(hw_app, name="hw")
 app.command("sim-controller")(sim_controller)
+app.add_typer(session_app, name="session")
 
 
 def _print_summary(summary: dict, policy: str) -> None:

@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 
 from app.event_log import EventLog
-from app.hardware.interfaces import MotionAborted
+from app.hardware.interfaces import Frame, MotionAborted
 from app.hardware.motion_guard import PoseRefused
 from app.igp import execute_igp, retreat
 from app.perception.geometry import transform
@@ -59,10 +59,16 @@ class EpisodeResult:
     ropes_end: list[list[list[float]]] = field(default_factory=list)
 
 
-def observe(rig: Rig, settings: Settings, thresholds: ColourThresholds) -> Observation:
+FrameSink = Callable[[int, Frame], None]  # (agent index, frame): e.g. a study session's frame store
+
+
+def observe(rig: Rig, settings: Settings, thresholds: ColourThresholds, sink: FrameSink | None = None) -> Observation:
     agents, seen = [], []
-    for agent in rig.agents:
-        view = perceive(agent.camera.read(), agent.calibration, thresholds)
+    for i, agent in enumerate(rig.agents):
+        frame = agent.camera.read()
+        if sink is not None:
+            sink(i, frame)
+        view = perceive(frame, agent.calibration, thresholds)
         agents.append(AgentObservation(view, agent.calibration.T_world_base, settings.workspace))
         if view.box_base is not None:
             p = transform(agent.calibration.T_world_base, view.box_base[None])[0]
@@ -72,6 +78,15 @@ def observe(rig: Rig, settings: Settings, thresholds: ColourThresholds) -> Obser
         weights = np.array([w for w, _ in seen], dtype=float)
         box = np.average(np.array([p for _, p in seen]), axis=0, weights=weights)
     return Observation(agents, box, np.asarray(rig.target_world, dtype=float))
+
+
+def _summary(obs: Observation) -> dict:
+    """What the robots perceived, in a line: the fused box position and each agent's rope."""
+    return {
+        "box_world": obs.box_world.tolist() if obs.box_world is not None else None,
+        "rope_visible": [a.view.rope_visible for a in obs.agents],
+        "rope_points": [len(a.view.rope_points_base) for a in obs.agents],
+    }
 
 
 def _box_xy(rig: Rig, obs: Observation) -> np.ndarray | None:
@@ -115,13 +130,16 @@ def run_episode(
     thresholds: ColourThresholds | None = None,
     on_step: Callable[[StepRecord], None] | None = None,
     turns: TurnTaking | None = None,
+    frames: Callable[[int], FrameSink] | None = None,
 ) -> EpisodeResult:
-    """One episode; with `turns`, every robot action waits for the human partner's idle timeout."""
+    """One episode; with `turns`, every robot action waits for the human partner's idle timeout.
+    `frames(step)` gives where the frames seen after that step go (step 0: before the first)."""
+    sink = frames or (lambda step: None)
     thresholds = thresholds or ColourThresholds()
     target = np.asarray(rig.target_world, dtype=float)
     for agent in rig.agents:  # arms start out of the cameras' view
         retreat(agent.arm, settings)
-    obs = observe(rig, settings, thresholds)
+    obs = observe(rig, settings, thresholds, sink(0))
     box = _box_xy(rig, obs)
     result = EpisodeResult(
         seed=seed, success=False, shortest_offset=np.nan, final_offset=np.nan, steps=0, reason="",
@@ -158,7 +176,7 @@ def run_episode(
             break
         record = _execute(rig, action, settings, obs, result.steps + 1, turns)
         result.steps += 1
-        obs = observe(rig, settings, thresholds)
+        obs = observe(rig, settings, thresholds, sink(result.steps))
         box_after = _box_xy(rig, obs)
         record.box_after = box_after.tolist() if box_after is not None else [np.nan, np.nan]
         if box_after is not None:
@@ -166,7 +184,8 @@ def run_episode(
             record.distance = true_distances[-1]
         result.box_path.append(record.box_after)
         result.records.append(record)
-        log.write({"type": "step", "episode_seed": seed, **record.__dict__, "target": target.tolist()})
+        log.write({"type": "step", "episode_seed": seed, "actor": f"robot {record.agent}", **record.__dict__,
+                   "target": target.tolist(), "observation": _summary(obs)})
         if on_step is not None:
             on_step(record)
         if obs.box_world is None:

@@ -19,12 +19,21 @@ def _mean_std(values: list[float]) -> tuple[float, float]:
 
 
 def summarise(results: list[EpisodeResult]) -> dict:
-    wins = [r for r in results if r.success]
-    so = _mean_std([r.shortest_offset for r in wins])
-    fo = _mean_std([r.final_offset for r in wins])
-    sc = _mean_std([float(r.steps) for r in wins])
+    return summarise_episodes([
+        {"seed": r.seed, "success": r.success, "shortest_offset": r.shortest_offset,
+         "final_offset": r.final_offset, "steps": r.steps, "reason": r.reason}
+        for r in results
+    ])
+
+
+def summarise_episodes(episodes: list[dict]) -> dict:
+    """The summary of episodes given as their logged records (seed, success, offsets, steps, reason)."""
+    wins = [e for e in episodes if e["success"]]
+    so = _mean_std([e["shortest_offset"] for e in wins])
+    fo = _mean_std([e["final_offset"] for e in wins])
+    sc = _mean_std([float(e["steps"]) for e in wins])
     return {
-        "success_rate": len(wins) / len(results) if results else float("nan"),
+        "success_rate": len(wins) / len(episodes) if episodes else float("nan"),
         "shortest_offset_mean": so[0],
         "shortest_offset_std": so[1],
         "final_offset_mean": fo[0],
@@ -32,15 +41,6 @@ def summarise(results: list[EpisodeResult]) -> dict:
         "step_cost_mean": sc[0],
         "step_cost_std": sc[1],
         "metrics_over": "successful episodes (as in the paper); success_rate over all",
-        "episodes": [
-            {
-                "seed": r.seed,
-                "success": r.success,
-                "shortest_offset": r.shortest_offset,
-                "final_offset": r.final_offset,
-                "steps": r.steps,
-                "reason": r.reason,
-            }
-            for r in results
-        ],
+        "episodes": [{k: e[k] for k in ("seed", "success", "shortest_offset", "final_offset", "steps", "reason")}
+                     for e in episodes],
     }

@@ -10,12 +10,13 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from app.episode import EpisodeResult, StepRecord, run_episode
 from app.event_log import EventLog, write_json
-from app.metrics import summarise
+from app.metrics import summarise, summarise_episodes
 from app.plots import plot_episode
 from app.policy.types import Policy
 from app.human_activity import ActivityDetector, KeySignal
 from app.perception.segmentation import ColourThresholds
 from app.rig import Rig, RigRequest, open_episode
+from app.session import Session
 from app.settings import Settings
 from app.turn_taking import DEFAULT_TIMEOUT_S, TurnTaking
 
@@ -54,12 +55,15 @@ def turn_taking_for(rig: Rig, request: RigRequest, human_timeout: float) -> Turn
 
 
 def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds: list[int], out: Path,
-                 console: Console, human_timeout: float = DEFAULT_TIMEOUT_S) -> dict:
-    clear_outputs(out)
+                 console: Console, human_timeout: float = DEFAULT_TIMEOUT_S, session: Session | None = None) -> dict:
+    """Run the episodes into `out`; for a study session (out is its folder) append to its log with
+    an fsync per event, keep the frames, and summarise every episode the session has finished."""
+    if session is None:
+        clear_outputs(out)
     results: list[EpisodeResult] = []
     reach = settings.workspace.horizontal_reach(settings.grasp_height)
     try:
-        with EventLog(out / "events.jsonl") as log, Progress(
+        with EventLog(out / "events.jsonl", fsync=session is not None) as log, Progress(
             TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
             TimeElapsedColumn(), console=console, transient=True, disable=len(seeds) == 1,
         ) as progress:
@@ -68,7 +72,9 @@ def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds:
                 with open_episode(request, settings, seed) as rig:
                     result = run_episode(rig, policy, settings, seed, log,
                                          on_step=lambda rec, seed=seed: console.print(describe_step(seed, rec)),
-                                         turns=turn_taking_for(rig, request, human_timeout))
+                                         turns=turn_taking_for(rig, request, human_timeout),
+                                         frames=(lambda step, seed=seed: session.frame_sink(seed, step))
+                                         if session is not None else None)
                 results.append(result)
                 plot_episode(result, reach, settings.stop_distance, settings.success_distance,
                              out / f"episode_{seed:04d}.png")
@@ -77,8 +83,11 @@ def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds:
                               f"final offset {result.final_offset:.3f} m")
                 progress.advance(bar)
     finally:  # on any way out, keep what the finished episodes showed
-        summary = summarise(results)
-        summary["episodes_requested"] = len(seeds)
-        if results:
+        if session is not None:
+            summary = summarise_episodes(session.episodes()[0])
+        else:
+            summary = summarise(results)
+            summary["episodes_requested"] = len(seeds)
+        if summary["episodes"]:
             write_json(out / "summary.json", summary)
     return summary
