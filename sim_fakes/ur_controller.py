@@ -148,6 +148,7 @@ class URControllerEmulator:
         self.commands: list[int] = []  # every command id the script ran, for tests
         self.programs: list[str] = []  # names of uploaded programs
         self.dashboard_log: list[str] = []
+        self.streams: list[dict] = []  # per output recipe: fields and packages sent (benchmarks)
         self._t0 = time.monotonic()
         self._snapshot: dict = {}
         self._take_snapshot(0.0)
@@ -495,6 +496,7 @@ class URControllerEmulator:
                 for o in outputs:
                     if now >= o["next"]:
                         conn.sendall(self._data_package(o))
+                        o["stats"]["sent"] += 1
                         o["next"] += o["period"]
                         if o["next"] < now - 0.1:  # stalled: resume the rhythm, do not burst
                             o["next"] = now + o["period"]
@@ -514,7 +516,8 @@ class URControllerEmulator:
                 fmt = struct.Struct(">B" + "".join(STRUCT[t] for t in types))
                 period = 1.0 / min(freq if freq > 0 else CONTROL_HZ, CONTROL_HZ)
                 outputs.append({"id": rid, "names": names, "types": types, "fmt": fmt, "period": period,
-                                "next": time.monotonic()})
+                                "next": time.monotonic(), "stats": {"fields": len(names), "sent": 0}})
+                self.streams.append(outputs[-1]["stats"])
             else:
                 rid = 0
             return bytes([rid]) + ",".join(types).encode()

@@ -9,6 +9,7 @@ emulated arm's state over a pipe. stop() always ends the child (terminate, then 
 from __future__ import annotations
 
 import multiprocessing as mp
+import time
 
 # What the parent may ask for: fault injection and state; nothing else crosses the pipe.
 _ACTIONS = ("protective_stop", "emergency_stop", "release_emergency_stop", "stop_program",
@@ -65,6 +66,9 @@ def _state(emu) -> dict:
             "dashboard_log": list(emu.dashboard_log),
             "programs": list(emu.programs),
             "gripper_position": None if emu.gripper is None else emu.gripper.position,
+            "streams": [dict(stats) for stats in emu.streams],
+            "cpu_s": time.process_time(),  # the whole emulator process, every thread
+            "wall_s": time.monotonic(),
         }
 
 
