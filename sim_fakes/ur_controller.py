@@ -126,6 +126,7 @@ class URControllerEmulator:
         self._servers: list[socket.socket] = []
         self._clients: set[socket.socket] = set()
         self._silent = False  # dropped connection: nothing in or out
+        self.refuse_sessions = 0  # RTDE sessions still to cut at their first recipe (as right after a stop)
         # Robot state.
         self.q = np.array(q0, dtype=float)
         self.qd = np.zeros(6)
@@ -507,6 +508,10 @@ class URControllerEmulator:
             return b"\x01"
         if c == "v":  # URControl version
             return struct.pack(">IIII", *VERSION)
+        if c == "O" and self.refuse_sessions > 0:
+            # Field pain: the RTDE constructor fails right after a protective stop (UR_PROTOCOLS.md).
+            self.refuse_sessions -= 1
+            raise ConnectionAbortedError("session refused")
         if c == "O":  # output recipe: frequency + names
             (freq,) = struct.unpack_from(">d", payload)
             names = [n for n in payload[8:].decode().split(",") if n]

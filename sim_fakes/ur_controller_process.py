@@ -39,6 +39,9 @@ def _child(conn, host: str, robotiq: bool, unlock_delay_s: float) -> None:
                 conn.send(("ok", None))
             elif action == "state":
                 conn.send(("ok", _state(emu)))
+            elif action == "refuse_sessions":
+                emu.refuse_sessions = int(args)
+                conn.send(("ok", None))
             elif action == "gripper_object":
                 emu.gripper.object_at = args
                 conn.send(("ok", None))
@@ -90,7 +93,10 @@ class EmulatorProcess:
         if not self._conn.poll(START_TIMEOUT_S):
             self.stop()
             raise RuntimeError(f"the UR controller emulator on {self.host} did not start")
-        status, detail = self._conn.recv()
+        try:
+            status, detail = self._conn.recv()
+        except EOFError:  # the child died before it could say why (see its stderr)
+            status, detail = "error", "the emulator process exited during start-up"
         if status != "ready":
             self.stop()
             raise RuntimeError(f"the UR controller emulator on {self.host} failed: {detail}")
@@ -107,6 +113,10 @@ class EmulatorProcess:
 
     def state(self) -> dict:
         return self._call("state")
+
+    def refuse_sessions(self, n: int) -> None:
+        """Cut the next n RTDE sessions at their first recipe, as a controller does right after a stop."""
+        self._call("refuse_sessions", n)
 
     def set_gripper_object(self, position: int | None) -> None:
         """Where closing fingers meet the rope (0..255), or None for an empty grasp."""

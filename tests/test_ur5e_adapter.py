@@ -18,7 +18,7 @@ from app.errors import UserError
 from app.hardware import interfaces
 from app.hardware.motion_guard import MotionGuard, PoseRefused
 from app.hardware.ur5e import (ArmFault, ConnectionLost, ControllerUnreachable, EmergencyStop, ProgramStopped,
-                               ProtectiveStop, open_ur5e)
+                               ProtectiveStop, open_ur5e, open_ur5e_agent)
 from sim_fakes.ur_controller_process import EmulatorProcess
 from tests.conftest import tool_down
 
@@ -213,3 +213,62 @@ def test_sim_controller_command_serves_the_real_client():
         if server.poll() is None:
             server.kill()
             server.wait(5)
+
+
+def test_connect_retries_when_the_controller_cuts_the_first_sessions(robot, guard):
+    robot.refuse_sessions(2)  # as right after a protective stop (UR_PROTOCOLS.md, field pain)
+    arm = open_ur5e(HOST, guard, retry_pause_s=0.1)
+    try:
+        assert arm.health().ok
+    finally:
+        arm.close()
+
+
+def test_connect_gives_up_with_one_clear_error_after_its_retries(robot, guard):
+    robot.refuse_sessions(10)
+    with pytest.raises(ControllerUnreachable, match="failed after 3 tries"):
+        open_ur5e(HOST, guard, retry_pause_s=0.1)
+
+
+def test_ctrl_c_mid_move_stops_the_arm(arm, robot):
+    t0 = time.monotonic()
+
+    def interrupt():
+        if time.monotonic() - t0 > 0.3:
+            raise KeyboardInterrupt  # what Python raises in the watch loop on Ctrl-C
+        return False
+
+    with arm.watching(interrupt), pytest.raises(KeyboardInterrupt):
+        arm.move_linear(tool_down(0.3, 0.45, 0.3), 0.1)
+    assert _wait_still(robot)
+
+
+def _wait_still(robot, timeout=3.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if not robot.state()["moving"]:
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_open_ur5e_agent_gives_the_arm_and_its_robotiq_gripper(guard):
+    with EmulatorProcess("127.0.0.14", robotiq=True) as robot:
+        arm, gripper = open_ur5e_agent("127.0.0.14", guard)
+        try:
+            robot.set_gripper_object(190)
+            assert gripper.close() is True
+            gripper.open()
+            arm.move_linear(tool_down(0.0, 0.45, 0.35), 0.3)
+            assert robot.state()["gripper_position"] == 0
+        finally:
+            gripper.disconnect()
+            arm.close()
+
+
+def test_open_ur5e_agent_without_the_urcap_is_a_clear_error_and_leaves_nothing_connected(robot, guard):
+    from app.hardware.robotiq import GripperError
+
+    with pytest.raises(GripperError, match="Robotiq URCap"):
+        open_ur5e_agent(HOST, guard)  # this emulator serves no Robotiq socket
+    assert robot.state()["commands"][-1] == 255  # the arm's script was stopped on the way out

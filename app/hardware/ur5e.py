@@ -380,3 +380,21 @@ class UR5eArm(Arm):
 def open_ur5e(host: str, guard: MotionGuard, **config) -> UR5eArm:
     """A connected UR5e arm for the rig factory: `open_ur5e("127.0.0.2", guard)`."""
     return UR5eArm(guard, UR5eConfig(host=host, **config))
+
+
+def open_ur5e_agent(host: str, guard: MotionGuard, gripper: bool = True, **config):
+    """The arm and its Robotiq 2F-85 (served by the URCap on the same controller) for one agent.
+
+    Returns (UR5eArm, RobotiqGripper | None). If the gripper cannot be reached the arm is closed again,
+    so a failed start leaves nothing connected.
+    """
+    from app.hardware.robotiq import RobotiqGripper
+
+    arm = open_ur5e(host, guard, **config)
+    if not gripper:
+        return arm, None
+    try:
+        return arm, RobotiqGripper(host)
+    except BaseException:
+        arm.close()
+        raise
