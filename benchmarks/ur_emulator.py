@@ -1,6 +1,6 @@
 """Benchmark: the loopback UR controller emulator and the UR5e adapter's command round trip.
 
-For 1 and 2 emulated arms (one child process each, on 127.0.0.20, .21, ...), each with the
+For 1 and 2 emulated arms (one child process each, on distinct free loopback addresses), each with the
 adapter's clients connected (RTDEReceiveInterface and RTDEControlInterface: two 500 Hz streams):
   - the receive stream's achieved rate, counted by the emulator and seen by the client (distinct
     timestamps), against the 500 Hz an e-Series controller streams;
@@ -32,10 +32,10 @@ def _receive_stream(state: dict) -> dict:
 
 
 def measure_streams(n_arms: int, seconds: float) -> list[dict]:
-    hosts = [f"127.0.0.{20 + i}" for i in range(n_arms)]
-    emulators = [EmulatorProcess(h).start() for h in hosts]
-    arms = []
+    emulators, arms = [], []
     try:
+        emulators = [EmulatorProcess().start() for _ in range(n_arms)]  # distinct free loopback addresses
+        hosts = [e.host for e in emulators]
         guard = MotionGuard(Settings().workspace, 0.5, 1.0)
         arms = [open_ur5e(h, guard) for h in hosts]
         time.sleep(0.5)  # settle after connecting
@@ -62,8 +62,8 @@ def measure_streams(n_arms: int, seconds: float) -> list[dict]:
 
 
 def measure_round_trips(repeats: int) -> dict[str, list[float]]:
-    host = "127.0.0.20"
-    with EmulatorProcess(host):
+    with EmulatorProcess() as emulator:
+        host = emulator.host
         settings = Settings()
         arm = open_ur5e(host, MotionGuard(settings.workspace, settings.max_speed, settings.max_acceleration))
         try:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import ipaddress
 import logging
+import random
 import select
 import socket
 import struct
@@ -171,6 +172,19 @@ class URControllerEmulator:
             raise
         self._spawn(self._control_loop, name="ur-emu-control")
         return self
+
+    @classmethod
+    def on_free_address(cls, tries: int = 50, **kwargs) -> "URControllerEmulator":
+        """Started on a random free loopback address (127.1-254.x.y), so that several test runs on one
+        machine never collide on the fixed UR ports."""
+        rng = random.Random()
+        for _ in range(tries):
+            host = f"127.{rng.randint(1, 254)}.{rng.randint(0, 255)}.{rng.randint(1, 254)}"
+            try:
+                return cls(host, **kwargs).start()
+            except OSError:
+                continue
+        raise OSError(f"no free loopback address for the UR controller emulator after {tries} tries")
 
     def stop(self) -> None:
         self._stopping.set()

@@ -22,11 +22,15 @@ def _child(conn, host: str, robotiq: bool, unlock_delay_s: float) -> None:
     from sim_fakes.ur_controller import URControllerEmulator
 
     try:
-        emu = URControllerEmulator(host, robotiq=robotiq, unlock_delay_s=unlock_delay_s).start()
+        options = dict(robotiq=robotiq, unlock_delay_s=unlock_delay_s)
+        if host is None:
+            emu = URControllerEmulator.on_free_address(**options)
+        else:
+            emu = URControllerEmulator(host, **options).start()
     except Exception as exc:  # noqa: BLE001 - reported to the parent as text
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
         return
-    conn.send(("ready", None))
+    conn.send(("ready", emu.host))
     try:
         while True:
             if not conn.poll(0.1):
@@ -76,9 +80,10 @@ def _state(emu) -> dict:
 
 
 class EmulatorProcess:
-    """`with EmulatorProcess("127.0.0.2") as robot: ...`; robot.protective_stop(), robot.state()."""
+    """`with EmulatorProcess() as robot: connect to robot.host ...`; robot.protective_stop(), robot.state()."""
 
-    def __init__(self, host: str = "127.0.0.2", robotiq: bool = False, unlock_delay_s: float = 5.0):
+    def __init__(self, host: str | None = None, robotiq: bool = False, unlock_delay_s: float = 5.0):
+        """host None: a random free loopback address, read back from .host once started."""
         self.host = host
         self._args = (host, robotiq, unlock_delay_s)
         self._proc = None
@@ -99,7 +104,8 @@ class EmulatorProcess:
             status, detail = "error", "the emulator process exited during start-up"
         if status != "ready":
             self.stop()
-            raise RuntimeError(f"the UR controller emulator on {self.host} failed: {detail}")
+            raise RuntimeError(f"the UR controller emulator on {self.host or 'loopback'} failed: {detail}")
+        self.host = detail
         return self
 
     def _call(self, action: str, args=None):

@@ -9,20 +9,20 @@ from app.hardware.robotiq import GripperError, RobotiqClient, RobotiqGripper
 from sim_fakes.robotiq_emulator import RobotiqEmulator
 from sim_fakes.ur_controller import URControllerEmulator
 
-HOST = "127.0.0.4"
-
-
 @pytest.fixture(scope="module")
 def controller():
     # No ur-rtde here, so the emulator can run in this process's threads.
-    with URControllerEmulator(HOST, robotiq=True) as emu:
+    emu = URControllerEmulator.on_free_address(robotiq=True)
+    try:
         yield emu
+    finally:
+        emu.stop()
 
 
 @pytest.fixture
 def gripper(controller):
     controller.gripper.object_at = None
-    g = RobotiqGripper(HOST)
+    g = RobotiqGripper(controller.host)
     yield g
     g.disconnect()
 

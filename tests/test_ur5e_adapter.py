@@ -22,9 +22,6 @@ from app.hardware.ur5e import (ArmFault, ConnectionLost, ControllerUnreachable, 
 from sim_fakes.ur_controller_process import EmulatorProcess
 from tests.conftest import tool_down
 
-HOST = "127.0.0.3"
-
-
 @pytest.fixture(autouse=True)
 def hang_guard():
     faulthandler.dump_traceback_later(90, exit=True)
@@ -39,13 +36,13 @@ def guard(settings):
 
 @pytest.fixture
 def robot():
-    with EmulatorProcess(HOST, unlock_delay_s=0.5) as emu:
+    with EmulatorProcess(unlock_delay_s=0.5) as emu:  # a free loopback address
         yield emu
 
 
 @pytest.fixture
 def arm(robot, guard):
-    arm = open_ur5e(HOST, guard, protective_unlock_s=0.6)
+    arm = open_ur5e(robot.host, guard, protective_unlock_s=0.6)
     yield arm
     arm.close()
 
@@ -106,7 +103,7 @@ def test_emergency_stop_ends_the_run_with_a_clear_user_error(arm, robot):
         arm.move_linear(tool_down(0.3, 0.45, 0.3), 0.1)
     timer.join(5)
     assert isinstance(caught.value, UserError)
-    assert "emergency stop on the UR5e at 127.0.0.3" in str(caught.value)
+    assert f"emergency stop on the UR5e at {robot.host}" in str(caught.value)
     assert not robot.state()["moving"]
     with pytest.raises(EmergencyStop):  # no further motion is accepted
         arm.move_linear(tool_down(0.0, 0.45, 0.35), 0.1)
@@ -166,7 +163,7 @@ def _deri(*args, timeout=60):
 
 
 def test_hw_check_reads_and_moves_the_emulated_arm(robot):
-    done = _deri("hw", "check", "--robot", "ur5e", "--host", HOST, "--move", "--yes")
+    done = _deri("hw", "check", "--robot", "ur5e", "--host", robot.host, "--move", "--yes")
     assert done.returncode == 0, done.stderr
     for expected in ("RUNNING", "NORMAL", "joints (deg)", "max tracking error (mm)"):
         assert expected in done.stdout
@@ -174,7 +171,7 @@ def test_hw_check_reads_and_moves_the_emulated_arm(robot):
 
 
 def test_hw_check_move_needs_confirmation(robot):
-    done = _deri("hw", "check", "--host", HOST, "--move")
+    done = _deri("hw", "check", "--host", robot.host, "--move")
     assert done.returncode == 1
     assert "add --yes" in done.stderr and robot.state()["last_move"] is None
 
@@ -189,21 +186,24 @@ def test_hw_check_unreachable_host_is_one_line_and_non_zero():
 
 
 def test_sim_controller_command_serves_the_real_client():
+    import random
+
     import rtde_receive
 
+    host = f"127.{random.randint(1, 254)}.{random.randint(0, 255)}.{random.randint(1, 254)}"
     server = subprocess.Popen([sys.executable, "-c", "from app.cli import main; main()", "sim-controller",
-                               "--host", "127.0.0.12", "--duration", "6"],
+                               "--host", host, "--duration", "6"],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 20
         while True:
             try:
-                socket.create_connection(("127.0.0.12", 29999), timeout=0.5).close()
+                socket.create_connection((host, 29999), timeout=0.5).close()
                 break
             except OSError:
                 assert time.monotonic() < deadline and server.poll() is None, "sim-controller did not start"
                 time.sleep(0.1)
-        r = rtde_receive.RTDEReceiveInterface("127.0.0.12")
+        r = rtde_receive.RTDEReceiveInterface(host)
         assert r.getRobotMode() == 7
         r.disconnect()
         out, err = server.communicate(timeout=30)
@@ -217,7 +217,7 @@ def test_sim_controller_command_serves_the_real_client():
 
 def test_connect_retries_when_the_controller_cuts_the_first_sessions(robot, guard):
     robot.refuse_sessions(2)  # as right after a protective stop (UR_PROTOCOLS.md, field pain)
-    arm = open_ur5e(HOST, guard, retry_pause_s=0.1)
+    arm = open_ur5e(robot.host, guard, retry_pause_s=0.1)
     try:
         assert arm.health().ok
     finally:
@@ -227,7 +227,7 @@ def test_connect_retries_when_the_controller_cuts_the_first_sessions(robot, guar
 def test_connect_gives_up_with_one_clear_error_after_its_retries(robot, guard):
     robot.refuse_sessions(10)
     with pytest.raises(ControllerUnreachable, match="failed after 3 tries"):
-        open_ur5e(HOST, guard, retry_pause_s=0.1)
+        open_ur5e(robot.host, guard, retry_pause_s=0.1)
 
 
 def test_ctrl_c_mid_move_stops_the_arm(arm, robot):
@@ -253,8 +253,8 @@ def _wait_still(robot, timeout=3.0):
 
 
 def test_open_ur5e_agent_gives_the_arm_and_its_robotiq_gripper(guard):
-    with EmulatorProcess("127.0.0.14", robotiq=True) as robot:
-        arm, gripper = open_ur5e_agent("127.0.0.14", guard)
+    with EmulatorProcess(robotiq=True) as robot:
+        arm, gripper = open_ur5e_agent(robot.host, guard)
         try:
             robot.set_gripper_object(190)
             assert gripper.close() is True
@@ -270,5 +270,5 @@ def test_open_ur5e_agent_without_the_urcap_is_a_clear_error_and_leaves_nothing_c
     from app.hardware.robotiq import GripperError
 
     with pytest.raises(GripperError, match="Robotiq URCap"):
-        open_ur5e_agent(HOST, guard)  # this emulator serves no Robotiq socket
+        open_ur5e_agent(robot.host, guard)  # this emulator serves no Robotiq socket
     assert robot.state()["commands"][-1] == 255  # the arm's script was stopped on the way out

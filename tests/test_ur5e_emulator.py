@@ -15,9 +15,6 @@ import pytest
 from sim_fakes.ur_controller import URControllerEmulator
 from sim_fakes.ur_controller_process import EmulatorProcess
 
-HOST = "127.0.0.2"
-
-
 @pytest.fixture(autouse=True)
 def hang_guard():
     faulthandler.dump_traceback_later(90, exit=True)
@@ -27,7 +24,7 @@ def hang_guard():
 
 @pytest.fixture(scope="module")
 def robot():
-    with EmulatorProcess(HOST, unlock_delay_s=0.5) as emu:
+    with EmulatorProcess(unlock_delay_s=0.5) as emu:  # a free loopback address
         yield emu
 
 
@@ -36,8 +33,8 @@ def clients(robot):
     import rtde_control
     import rtde_receive
 
-    r = rtde_receive.RTDEReceiveInterface(HOST)
-    c = rtde_control.RTDEControlInterface(HOST)
+    r = rtde_receive.RTDEReceiveInterface(robot.host)
+    c = rtde_control.RTDEControlInterface(robot.host)
     yield c, r
     c.stopScript()
     c.disconnect()
@@ -125,7 +122,7 @@ def test_speedL_and_servoJ_move_the_arm(clients):
 def test_dashboard_answers_as_ur_does(robot):
     import dashboard_client
 
-    d = dashboard_client.DashboardClient(HOST)
+    d = dashboard_client.DashboardClient(robot.host)
     d.connect()
     try:
         assert d.robotmode() == "Robotmode: RUNNING"
@@ -141,10 +138,10 @@ def test_protective_stop_then_unlock_through_the_dashboard():
     import rtde_control
     import rtde_receive
 
-    with EmulatorProcess("127.0.0.6", unlock_delay_s=0.5) as robot:
-        r = rtde_receive.RTDEReceiveInterface("127.0.0.6")
-        c = rtde_control.RTDEControlInterface("127.0.0.6")
-        d = dashboard_client.DashboardClient("127.0.0.6")
+    with EmulatorProcess(unlock_delay_s=0.5) as robot:
+        r = rtde_receive.RTDEReceiveInterface(robot.host)
+        c = rtde_control.RTDEControlInterface(robot.host)
+        d = dashboard_client.DashboardClient(robot.host)
         d.connect()
         try:
             goal = r.getActualTCPPose()
@@ -168,8 +165,8 @@ def test_protective_stop_then_unlock_through_the_dashboard():
 def test_emergency_stop_is_reported():
     import rtde_receive
 
-    with EmulatorProcess("127.0.0.7") as robot:
-        r = rtde_receive.RTDEReceiveInterface("127.0.0.7")
+    with EmulatorProcess() as robot:
+        r = rtde_receive.RTDEReceiveInterface(robot.host)
         try:
             robot.emergency_stop()
             assert _wait(r.isEmergencyStopped)
@@ -181,8 +178,8 @@ def test_emergency_stop_is_reported():
 def test_dropped_connection_stops_the_stream():
     import rtde_receive
 
-    with EmulatorProcess("127.0.0.8") as robot:
-        r = rtde_receive.RTDEReceiveInterface("127.0.0.8")
+    with EmulatorProcess() as robot:
+        r = rtde_receive.RTDEReceiveInterface(robot.host)
         try:
             robot.drop_connection()
             time.sleep(0.05)
@@ -196,9 +193,10 @@ def test_dropped_connection_stops_the_stream():
 def test_two_arms_on_distinct_loopback_addresses():
     import rtde_receive
 
-    with EmulatorProcess("127.0.0.9"), EmulatorProcess("127.0.0.10"):
-        a = rtde_receive.RTDEReceiveInterface("127.0.0.9")
-        b = rtde_receive.RTDEReceiveInterface("127.0.0.10")
+    with EmulatorProcess() as one, EmulatorProcess() as two:
+        assert one.host != two.host
+        a = rtde_receive.RTDEReceiveInterface(one.host)
+        b = rtde_receive.RTDEReceiveInterface(two.host)
         try:
             assert _wait(lambda: a.getTimestamp() > 0.01 and b.getTimestamp() > 0.01)
         finally:
@@ -209,7 +207,7 @@ def test_two_arms_on_distinct_loopback_addresses():
 def test_only_loopback_addresses_and_clean_shutdown():
     with pytest.raises(ValueError, match="loopback"):
         URControllerEmulator("10.1.2.3")
-    emu = URControllerEmulator("127.0.0.11").start()
+    emu = URControllerEmulator.on_free_address()
     emu.stop()
     with pytest.raises(OSError):  # nothing listens any more
-        socket.create_connection(("127.0.0.11", 30004), timeout=1.0).close()
+        socket.create_connection((emu.host, 30004), timeout=1.0).close()
