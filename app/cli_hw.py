@@ -70,11 +70,12 @@ def _test_motion(host: str, distance: float, speed: float, yes: bool) -> None:
         up[2, 3] += distance
         rows = []
         for name, goal, begin in (("up", up, start), ("back", start, up)):
-            arm.trace = []
+            trace: list[np.ndarray] = []
+            arm.on_poll = lambda T, q: trace.append(T[:3, 3])
             arm.move_linear(goal, speed)
-            rows.append((name, _line_deviation(arm.trace, begin[:3, 3], goal[:3, 3]),
+            rows.append((name, _line_deviation(trace, begin[:3, 3], goal[:3, 3]),
                          1000 * float(np.linalg.norm(arm.tcp_pose()[:3, 3] - goal[:3, 3]))))
-        arm.trace = None
+        arm.on_poll = None
     table = Table(title=f"test motion, {1000 * distance:.0f} mm at {1000 * speed:.0f} mm/s")
     for column in ("move", "max tracking error (mm)", "final error (mm)"):
         table.add_column(column, justify="right")

@@ -59,8 +59,14 @@ def test_connect_sets_tcp_and_payload_and_moveL_reaches_within_1mm(arm, robot):
     assert state["payload_kg"] == pytest.approx(0.925)
     assert np.allclose(arm.tcp_pose()[:3, 3], [0.0, 0.5, 0.4], atol=0.01)  # the emulator's start pose
     goal = tool_down(0.05, 0.45, 0.3)
+    start = arm.tcp_pose()[:3, 3]
+    path = []
+    arm.on_poll = lambda T, q: path.append(T[:3, 3])
     arm.move_linear(goal, 0.3)
     assert np.linalg.norm(arm.tcp_pose()[:3, 3] - goal[:3, 3]) < 1e-3
+    direction = (goal[:3, 3] - start) / np.linalg.norm(goal[:3, 3] - start)
+    off_line = [np.linalg.norm((p - start) - ((p - start) @ direction) * direction) for p in path]
+    assert len(path) > 10 and max(off_line) < 1e-3  # a straight line, as moveL promises
     assert np.linalg.norm(np.array(robot.state()["tcp_pose"])[:3, 3] - goal[:3, 3]) < 1e-3
     assert arm.health().ok
 

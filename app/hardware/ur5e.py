@@ -178,7 +178,9 @@ class UR5eArm(Arm):
         self._closing = threading.Event()
         self._last_stamp, self._last_change = -1.0, time.monotonic()
         self.protective_stop_at: float | None = None
-        self.trace: list[np.ndarray] | None = None  # set to a list to record TCP positions while moving
+        # Called at every poll of a move with (T_base_tcp, q): tracking-error checks record the path;
+        # a simulated world can follow the arm (see the report on `deri run --robot ur5e --camera fake`).
+        self.on_poll: Callable[[np.ndarray, np.ndarray], None] | None = None
         self.T_flange_tcp = pose_to_matrix(c.tcp_offset)
         probe_controller(c.host, c.probe_timeout_s)
         try:
@@ -290,8 +292,8 @@ class UR5eArm(Arm):
                 raise why
             if should_abort():
                 raise self._aborted()
-            if self.trace is not None:
-                self.trace.append(np.array(self._receive.getActualTCPPose()[:3]))
+            if self.on_poll is not None:
+                self.on_poll(pose_to_matrix(self._receive.getActualTCPPose()), self.joint_positions())
             running = self._control.getAsyncOperationProgressEx().isAsyncOperationRunning()
             still = np.linalg.norm(self._receive.getActualTCPSpeed()[:3]) < 1e-3
             steady = steady + 1 if (not running and still) else 0
