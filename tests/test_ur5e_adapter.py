@@ -278,3 +278,18 @@ def test_open_ur5e_agent_without_the_urcap_is_a_clear_error_and_leaves_nothing_c
     with pytest.raises(GripperError, match="Robotiq URCap"):
         open_ur5e_agent(robot.host, guard)  # this emulator serves no Robotiq socket
     assert robot.state()["commands"][-1] == 255  # the arm's script was stopped on the way out
+
+
+def test_the_mujoco_world_follows_the_emulated_arm(arm):
+    from sim_fakes.scenario import draw_scenario
+    from sim_fakes.world import SimWorld
+    from sim_fakes.world_follower import WorldFollower
+
+    world = SimWorld(draw_scenario(0, 1))
+    arm.on_poll = WorldFollower(world, 0)
+    t0 = world.time
+    goal = tool_down(0.1, 0.45, 0.3)
+    arm.move_linear(goal, 0.3)
+    hand = world.data.mocap_pos[world.model.body("hand0").mocapid[0]]
+    assert np.linalg.norm(hand - (world.T_world_base[0] @ goal)[:3, 3]) < 1e-3
+    assert world.time > t0  # physics advanced while the arm moved

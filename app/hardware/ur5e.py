@@ -204,7 +204,10 @@ class UR5eArm(Arm):
     def _watch(self) -> None:
         """Note when the RTDE timestamp last advanced: the dropped-connection watchdog."""
         while not self._closing.wait(0.02):
-            stamp = self._receive.getTimestamp()
+            receive = self._receive
+            if receive is None:
+                return
+            stamp = receive.getTimestamp()
             if stamp != self._last_stamp:
                 self._last_stamp, self._last_change = stamp, time.monotonic()
 
