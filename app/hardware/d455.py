@@ -6,7 +6,8 @@ seen in the lab can be replayed on any machine.
 
 Shape (habits from LeRobot's RealSense camera, not its code):
 - a background thread waits on the pipeline and keeps the latest frame; read() returns it when it is
-  no older than `max_age_ms`, and otherwise waits for the next;
+  no older than `max_age_ms` and was not returned before, and otherwise waits for the next (a slow
+  reader skips frames, it never gets a stale or repeated one);
 - one wait that times out is counted and the stream goes on; `timeouts_before_reset` in a row stop
   the pipeline, hardware_reset() the camera, wait for it to come back and restart; after
   `reconnects` such tries without a frame, read() raises a UserError naming the camera;
@@ -80,6 +81,7 @@ class CaptureStats:
     frames: int = 0  # published (after warm-up)
     dropped_warmup: int = 0
     incomplete: int = 0  # framesets lacking depth or colour
+    unpaired: int = 0  # framesets whose depth and colour are more than half a frame apart
     timeouts: int = 0
     resets: int = 0
     reconnects: int = 0
@@ -158,6 +160,7 @@ class D455Camera(RGBDCamera):
         self._stop = threading.Event()
         self._lock = threading.Condition()
         self._latest: tuple[float, Frame] | None = None  # (monotonic arrival, frame)
+        self._returned: Frame | None = None  # read() hands out each frame once
         self._in_order: queue.Queue | None = None
         self._failure: UserError | None = None
         self._first_frame = threading.Event()
@@ -191,8 +194,10 @@ class D455Camera(RGBDCamera):
         max_age = self.settings.max_age_ms / 1000.0
         with self._lock:
             while True:
-                if self._latest is not None and time.monotonic() - self._latest[0] <= max_age:
-                    return self._latest[1]
+                latest = self._latest
+                if latest is not None and latest[1] is not self._returned and time.monotonic() - latest[0] <= max_age:
+                    self._returned = latest[1]
+                    return latest[1]
                 self._raise_if_stopped()
                 if time.monotonic() > deadline:
                     raise UserError(f"{self.description}: no frame arrived in time")
@@ -363,10 +368,16 @@ class D455Camera(RGBDCamera):
 
     def _convert(self, frameset) -> Frame | None:
         arrived = self.clock.now() if self.clock is not None else time.monotonic()
-        if not frameset.get_depth_frame() or not frameset.get_color_frame():
+        depth, colour = frameset.get_depth_frame(), frameset.get_color_frame()
+        if not depth or not colour:
             self.stats.incomplete += 1  # the syncer sometimes hands over one stream alone
             return None
-        if not self._source.is_new(frameset.get_depth_frame()):
+        if abs(depth.get_timestamp() - colour.get_timestamp()) > 500.0 / self._fps:
+            # More than half a frame apart: seen when one sensor starts late (the syncer then pairs
+            # its first frames with the other's latest). Rope pixels would get another instant's depth.
+            self.stats.unpaired += 1
+            return None
+        if not self._source.is_new(depth):
             return None
         if self._to_drop > 0:
             self._to_drop -= 1

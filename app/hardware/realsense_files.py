@@ -14,8 +14,9 @@ librealsense facts relied on (pyrealsense2 2.59):
 - setting a software frame's `pixels` copies the buffer (pyrealsense2's binding), so the arrays
   need not outlive the call;
 - the recorder stamps frames by the host time they arrive at, so to replay in real time at `fps` the
-  frames are written at that pace (pace=True); a reader that replays with real_time off does not
-  care.
+  frames are written at that pace (pace=True). A file written without pacing holds all frames at
+  one instant: replay it with real time off (D455Settings.real_time=False), which ignores the
+  recorded times.
 """
 
 from __future__ import annotations
