@@ -24,7 +24,7 @@ import pytest
 
 from app.errors import UserError
 from app.hardware.d455 import D455Camera, D455Settings, DepthFilters, choose_serial
-from app.hardware.interfaces import Frame, Intrinsics
+from app.hardware.interfaces import Clock, Frame, Intrinsics
 from app.hardware.realsense_files import DEFAULT_DEPTH_UNITS, synthetic_frames, write_recording
 
 pytest.importorskip("pyrealsense2")
@@ -68,9 +68,17 @@ def recording(tmp_path):
 
 def test_replay_gives_recorded_intrinsics_depth_and_colour(recording):
     path, written = recording
-    with D455Camera.from_recording(path, IN_ORDER) as camera:
+    class FixedClock(Clock):
+        def now(self) -> float:
+            return 42.0
+
+        def sleep(self, seconds: float) -> None:
+            pass
+
+    with D455Camera.from_recording(path, IN_ORDER, clock=FixedClock()) as camera:
         assert camera.serial == "111122223333"
         frames, end = read_all(camera)
+    assert all(f.timestamp == 42.0 for f in frames)  # stamped on the rig's clock
     assert end is not None  # a non-repeating recording ends with a clear error
     assert_in_order([frame_index(f) for f in frames], len(written))
     assert frame_index(frames[-1]) == len(written) - 1  # the player reads to the end
@@ -282,3 +290,11 @@ def test_recording_of_rendered_frames_replays_them(tmp_path, settings):
         assert np.abs(frame.depth_m - sent.depth_m).max() <= UNIT
         assert np.array_equal(frame.depth_m == 0, sent.depth_m == 0)
         np.testing.assert_array_equal(frame.rgb, sent.rgb)
+
+
+def test_a_file_that_is_not_a_recording_is_one_clear_error(tmp_path):
+    path = tmp_path / "garbage.db3"
+    path.write_bytes(b"not a rosbag2 database" * 100)
+    with pytest.raises(UserError, match="garbage.db3") as caught:
+        D455Camera.from_recording(path, IN_ORDER)
+    assert "\n" not in str(caught.value)

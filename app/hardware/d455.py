@@ -50,9 +50,6 @@ class DepthFilters:
     temporal: bool = False
     hole_filling: bool = False
 
-    def any(self) -> bool:
-        return self.spatial or self.temporal or self.hole_filling
-
 
 @dataclass(frozen=True)
 class D455Settings:
@@ -165,9 +162,16 @@ class D455Camera(RGBDCamera):
         self._failure: UserError | None = None
         self._first_frame = threading.Event()
         self._closed = False
-        self._start_pipeline()
         if isinstance(self._source, _ReplaySource) and not settings.real_time:
             self._in_order = queue.Queue(maxsize=1)
+        try:
+            self._start_pipeline()
+        except Exception as exc:
+            self._stop_pipeline()
+            if isinstance(exc, UserError):
+                raise
+            # librealsense says why (busy, mode not supported, bad file) in its message: one line.
+            raise UserError(f"{self._source.start_failed(settings)}: {exc}") from exc
         self._thread = threading.Thread(target=self._capture, name=f"d455-{self.serial}", daemon=True)
         self._thread.start()
         self._wait_for_first_frame()
@@ -432,6 +436,10 @@ class _LiveSource:
     def advice(self) -> str:
         return "check its USB 3 cable and port (`deri hw cameras` lists what is connected)"
 
+    def start_failed(self, settings: D455Settings) -> str:
+        s = settings
+        return f"{self.describe()}: could not stream depth and colour at {s.width}x{s.height}, {s.fps} fps"
+
     def config(self, settings: D455Settings, stats: CaptureStats):
         rs = self.rs
         config = rs.config()
@@ -460,7 +468,7 @@ class _LiveSource:
         return True
 
     def hardware_reset(self, settings: D455Settings) -> bool:
-        """Power-cycle the camera over USB and wait until it enumerates again."""
+        """Power-cycle the camera over USB and wait until it enumerates again; True if reset."""
         device = self._find()
         if device is None:
             log.warning("%s is not enumerated; waiting for it instead of resetting", self.describe())
@@ -469,13 +477,20 @@ class _LiveSource:
                 device.hardware_reset()
             except RuntimeError as exc:
                 log.warning("%s: hardware_reset failed: %s", self.describe(), exc)
-            time.sleep(1.0)  # the camera drops off the bus shortly after the reset request
-        deadline = time.monotonic() + settings.reconnect_wait_s
-        while time.monotonic() < deadline:
-            if self._find() is not None:
-                return device is not None
-            time.sleep(0.25)
+            # The camera leaves the bus a moment after the request: wait for that, or the restart
+            # below would find the old enumeration and fail.
+            self._wait_until(lambda: self._find() is None, 5.0)
+        self._wait_until(lambda: self._find() is not None, settings.reconnect_wait_s)
         return device is not None
+
+    @staticmethod
+    def _wait_until(condition, seconds: float) -> bool:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            time.sleep(0.25)
+        return False
 
     def _find(self):
         for device in self.context.query_devices():
@@ -506,6 +521,9 @@ class _ReplaySource:
 
     def advice(self) -> str:
         return "the recording has ended or holds no depth and colour frames"
+
+    def start_failed(self, settings: D455Settings) -> str:
+        return f"--replay {self.path}: not a RealSense recording with depth and colour"
 
     def config(self, settings: D455Settings, stats: CaptureStats):
         config = self.rs.config()
