@@ -198,7 +198,8 @@ def test_sim_controller_command_serves_the_real_client():
 
     host = f"127.{random.randint(1, 254)}.{random.randint(0, 255)}.{random.randint(1, 254)}"
     server = subprocess.Popen([sys.executable, "-c", "from app.cli import main; main()", "sim-controller",
-                               "--host", host, "--duration", "6"],
+                               "--host", host, "--duration", "6", "--fault", "emergency-stop",
+                               "--fault-after", "2"],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 20
@@ -211,10 +212,14 @@ def test_sim_controller_command_serves_the_real_client():
                 time.sleep(0.1)
         r = rtde_receive.RTDEReceiveInterface(host)
         assert r.getRobotMode() == 7
+        deadline = time.monotonic() + 10
+        while not r.isEmergencyStopped() and time.monotonic() < deadline:  # the --fault flag
+            time.sleep(0.05)
+        assert r.isEmergencyStopped()
         r.disconnect()
         out, err = server.communicate(timeout=30)
         assert server.returncode == 0, err
-        assert "emulator stopped" in out
+        assert "injected emergency-stop" in out and "emulator stopped" in out
     finally:
         if server.poll() is None:
             server.kill()
