@@ -298,3 +298,12 @@ def test_the_mujoco_world_follows_the_emulated_arm(arm):
     hand = world.data.mocap_pos[world.model.body("hand0").mocapid[0]]
     assert np.linalg.norm(hand - (world.T_world_base[0] @ goal)[:3, 3]) < 1e-3
     assert world.time > t0  # physics advanced while the arm moved
+
+
+def test_a_slow_connect_is_not_mistaken_for_a_lost_connection(robot, guard):
+    robot.refuse_sessions(1)
+    arm = open_ur5e(robot.host, guard, retry_pause_s=1.0)  # the default pause, longer than the watchdog
+    try:
+        assert arm.health().ok
+    finally:
+        arm.close()

@@ -212,13 +212,12 @@ class UR5eArm(Arm):
                 self._last_stamp, self._last_change = stamp, time.monotonic()
 
     def _connection_lost(self) -> bool:
-        silent = time.monotonic() - self._last_change
-        if silent > self.config.watchdog_s or not self._receive.isConnected():
+        if not self._receive.isConnected():
             return True
         stamp = self._receive.getTimestamp()  # between watchdog samples, look directly
         if stamp != self._last_stamp:
             self._last_stamp, self._last_change = stamp, time.monotonic()
-        return False
+        return time.monotonic() - self._last_change > self.config.watchdog_s
 
     def fault(self) -> ArmFault | None:
         """What keeps the arm from moving now, as the error to raise; None when it may move."""
