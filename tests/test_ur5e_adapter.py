@@ -17,7 +17,7 @@ import pytest
 from app.errors import UserError
 from app.hardware import interfaces
 from app.hardware.motion_guard import MotionGuard, PoseRefused
-from app.hardware.ur5e import (ArmFault, ConnectionLost, ControllerUnreachable, EmergencyStop, ProgramStopped,
+from app.hardware.ur5e import (ConnectionLost, ControllerUnreachable, EmergencyStop, ProgramStopped,
                                ProtectiveStop, open_ur5e, open_ur5e_agent)
 from sim_fakes.ur_controller_process import EmulatorProcess
 from tests.conftest import tool_down
