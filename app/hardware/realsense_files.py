@@ -16,7 +16,10 @@ librealsense facts relied on (pyrealsense2 2.59):
 - the recorder stamps frames by the host time they arrive at, so to replay in real time at `fps` the
   frames are written at that pace (pace=True). A file written without pacing holds all frames at
   one instant: replay it with real time off (D455Settings.real_time=False), which ignores the
-  recorded times.
+  recorded times;
+- `software_device.add_to(context)` does not make the device show up in that context's
+  query_devices() (tried in 2.59, with every product-line mask), so no pipeline can stream from a
+  software device live: the adapter's tests go through a recording instead.
 """
 
 from __future__ import annotations
