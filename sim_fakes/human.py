@@ -3,7 +3,7 @@ goes back up, at random moments, while the robots work. It runs inside the physi
 during robot waits and robot motions alike, and the robots only learn of it through their cameras.
 
 Behaviours: `cooperative` pulls the rope that moves the box towards the target, with noise, every
-20 s on average; `erratic` grasps any rope and pulls any way, every 6 s on average; `idle` never acts.
+10 s on average; `erratic` grasps any rope and pulls any way, every 5 s on average; `idle` never acts.
 `touching` intervals (hand below TOUCH_HEIGHT or holding a rope) are the truth tests compare with.
 """
 
@@ -16,9 +16,9 @@ import numpy as np
 from sim_fakes.world import HUMAN_PARK_HEIGHT, ROPE_LINK_LENGTH, SimWorld
 
 BEHAVIOURS = ("cooperative", "idle", "erratic")
-MEAN_GAP_S = {"cooperative": 20.0, "erratic": 6.0}
+MEAN_GAP_S = {"cooperative": 10.0, "erratic": 5.0}  # a cooperative partner acts about once per robot turn
 FREE_SPEED = 0.8  # m/s, the hand in the air
-REACH_SPEED = 0.5  # m/s, coming down to the rope and going back up
+REACH_SPEED = 0.6  # m/s, coming down to the rope and going back up
 PULL_SPEED = 0.2  # m/s
 GRASP_HEIGHT = 0.012
 LIFT_HEIGHT = 0.15

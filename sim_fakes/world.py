@@ -44,7 +44,7 @@ INDICATOR_RGBA = (0.75, 0.10, 0.80, 1)  # magenta
 ARM_RGBA = (0.55, 0.58, 0.62, 1)
 FINGER_RGBA = (0.15, 0.15, 0.15, 1)
 GLOVE_RGBA = (0.15, 0.35, 0.90, 1)  # study participants wear blue gloves, a colour nothing else has
-HUMAN_PARK_HEIGHT = 2.5  # a hand up here is above every camera's view
+HUMAN_PARK_HEIGHT = 1.6  # above the cameras (1.0 m, looking down): out of every view
 
 
 def T_base_camera() -> np.ndarray:

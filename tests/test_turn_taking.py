@@ -45,7 +45,7 @@ def test_robot_respects_the_human_partner(audits, behaviour):
     if behaviour == "idle":
         assert all(a.human_actions == 0 and a.aborted_motions == 0 for a in mine)
     else:  # the human really did act, and did interrupt the robot at times: the checks bit
-        assert sum(a.human_actions for a in mine) >= SESSIONS // 2
+        assert sum(a.human_actions for a in mine) >= 5
     if behaviour == "erratic":
         assert sum(a.aborted_motions for a in mine) > 0
 
