@@ -10,7 +10,9 @@ from __future__ import annotations
 import os
 import select
 import sys
+import termios
 import threading
+import tty
 from dataclasses import dataclass
 
 import cv2
@@ -48,12 +50,20 @@ class KeySignal:
             fd = self.stream.fileno()
         except (AttributeError, OSError, ValueError):
             return
-        while not self._stop.is_set():
-            ready, _, _ = select.select([fd], [], [], 0.1)
-            if ready:
-                if not os.read(fd, 1024):
-                    return  # end of input
-                self._pending.set()
+        saved = None
+        if os.isatty(fd):  # a single key, without Enter: the terminal in cbreak mode while we watch
+            saved = termios.tcgetattr(fd)
+            tty.setcbreak(fd)
+        try:
+            while not self._stop.is_set():
+                ready, _, _ = select.select([fd], [], [], 0.1)
+                if ready:
+                    if not os.read(fd, 1024):
+                        return  # end of input
+                    self._pending.set()
+        finally:
+            if saved is not None:
+                termios.tcsetattr(fd, termios.TCSADRAIN, saved)
 
     def press(self) -> None:
         """Signal activity from code (the fake human, tests)."""
