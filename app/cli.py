@@ -22,7 +22,7 @@ from rich.table import Table  # noqa: E402
 from app.errors import UserError  # noqa: E402
 
 console = Console()
-err_console = Console(stderr=True)
+err_console = Console(stderr=True, soft_wrap=True)  # an error stays one line, however long
 
 app = typer.Typer(add_completion=False,
                   help="DeRi-IGP: move a box by grasping and pulling its ropes, on UR5e arms or in MuJoCo.")

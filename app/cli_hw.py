@@ -131,3 +131,8 @@ def sim_controller(
     finally:
         emulator.stop()
     console.print("emulator stopped")
+
+
+from app.cli_hw_cameras import cameras  # noqa: E402 - pyrealsense2 loads only inside the command
+
+hw_app.command("cameras", help="List connected RealSense cameras: serial, firmware, USB type.")(cameras)

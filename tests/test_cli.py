@@ -12,7 +12,7 @@ DERI = [sys.executable, "-c", "from app.cli import main; main()"]
 
 
 def deri(*args, cwd=None):
-    env = dict(os.environ, MUJOCO_GL="egl", COLUMNS="200")
+    env = dict(os.environ, MUJOCO_GL="egl")  # default width: a long error must still be one line
     return subprocess.run(DERI + list(args), capture_output=True, text=True, cwd=cwd, env=env, timeout=600)
 
 
@@ -112,3 +112,9 @@ def test_ctrl_c_stops_cleanly_and_keeps_what_was_logged(tmp_path):
     assert 1 <= len(summary["episodes"]) < 20
     events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
     assert any(e["type"] == "episode" and e["seed"] == 0 for e in events)
+
+
+def test_hw_cameras_is_registered_and_says_none_is_connected():
+    result = deri("hw", "cameras")
+    assert result.returncode == 0
+    assert "No RealSense camera is connected" in result.stdout
