@@ -33,7 +33,7 @@ def _audit(job):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sessions", type=int, default=20)
-    parser.add_argument("--steps", type=int, default=3, help="robot actions per session at most")
+    parser.add_argument("--steps", type=int, default=2, help="robot actions per session at most")
     parser.add_argument("--timeout", type=float, default=5.0, help="human idle timeout (s)")
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
@@ -55,7 +55,7 @@ def main() -> None:
                       str(sum(a.aborted_motions for a in mine)), str(sum(a.started_while_active for a in mine)),
                       str(sum(a.early_starts for a in mine)), str(sum(a.late_stops for a in mine)),
                       f"{min(gaps):.2f}" if gaps else "-")
-    Console().print(table)
+    Console(width=160).print(table)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """Turn-taking against the simulated human's truth: 20 fake sessions of each behaviour."""
 
 import dataclasses
+import math
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 
@@ -21,9 +22,10 @@ def _audit(args):
     from sim_fakes.turn_audit import audit_episode
 
     seed, behaviour = args
-    # Short sessions (one robot action each, about 15 s of simulated time) keep 60 of them in
-    # a minute or two; benchmarks/turn_taking.py runs longer ones.
-    return audit_episode(seed, behaviour, dataclasses.replace(Settings(), max_steps=1), TIMEOUT)
+    # Short sessions keep 60 of them within a few minutes: two robot actions (so that robots move
+    # again after the human), one without a partner. benchmarks/turn_taking.py runs longer ones.
+    steps = 1 if behaviour == "idle" else 2
+    return audit_episode(seed, behaviour, dataclasses.replace(Settings(), max_steps=steps), TIMEOUT)
 
 
 @pytest.fixture(scope="module")
@@ -44,10 +46,11 @@ def test_robot_respects_the_human_partner(audits, behaviour):
         assert a.late_stops == 0, a
     if behaviour == "idle":
         assert all(a.human_actions == 0 and a.aborted_motions == 0 for a in mine)
-    else:  # the human really did act, and did interrupt the robot at times: the checks bit
+    else:  # the human really did act, interrupted the robot, and robots moved again after it: the checks bit
         assert sum(a.human_actions for a in mine) >= 5
-    if behaviour == "erratic":
         assert sum(a.aborted_motions for a in mine) > 0
+        gaps = [a.min_gap_after_human_s for a in mine if not math.isnan(a.min_gap_after_human_s)]
+        assert gaps and min(gaps) >= TIMEOUT
 
 
 def test_a_key_press_is_activity(tmp_path):
