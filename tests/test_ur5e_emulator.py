@@ -111,12 +111,15 @@ def test_speedL_and_servoJ_move_the_arm(clients):
     assert _wait(lambda: r.getActualTCPPose()[2] > z0 + 0.005)
     c.speedStop(2.0)
     q = r.getActualQ()
+    q5_start = q[5]
     for _ in range(50):
         q[5] += 0.002
         c.servoJ(q, 0.5, 0.5, 0.002, 0.1, 300)
         time.sleep(0.002)
+    # servoStop brakes wherever the servo has got to; on a loaded machine the 50 set points arrive
+    # late, so ask that the joint followed most of the 0.1 rad, not that it reached the last one.
     c.servoStop(2.0)
-    assert _wait(lambda: abs(r.getActualQ()[5] - q[5]) < 1e-3)
+    assert _wait(lambda: r.getActualQ()[5] - q5_start > 0.05)
 
 
 def test_dashboard_answers_as_ur_does(robot):
