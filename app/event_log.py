@@ -22,11 +22,17 @@ def _clean(value):
     return value
 
 
+def _last_byte(path: Path) -> bytes:
+    with open(path, "rb") as f:
+        f.seek(-1, os.SEEK_END)
+        return f.read(1)
+
+
 class EventLog:
     def __init__(self, path: Path, fsync: bool = False):
         self.path = path
         self.fsync = fsync
-        cut = path.exists() and path.stat().st_size > 0 and not path.read_bytes().endswith(b"\n")
+        cut = path.exists() and path.stat().st_size > 0 and _last_byte(path) != b"\n"
         self._file = open(path, "a", encoding="utf-8")
         if cut:  # a line cut short by a crash stays a line of its own, never glued to the next
             self._file.write("\n")

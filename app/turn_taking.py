@@ -36,7 +36,6 @@ class TurnTaking:
         self.timeout = timeout
         self.poll_period = poll_period
         self.max_wait = max_wait
-        self.interruptions = 0
 
     def wait_for_turn(self) -> TurnRecord:
         """Block until the human has been idle for `timeout`, counted from the first poll that saw
@@ -69,7 +68,4 @@ class TurnTaking:
 
     def human_active(self) -> bool:
         """The watch condition during robot motion (mask motion is the robot's own then)."""
-        active = self.detector.poll(robot_moving=True).active
-        if active:
-            self.interruptions += 1
-        return active
+        return self.detector.poll(robot_moving=True).active

@@ -259,7 +259,6 @@ class SimWorld:
             for r in range(self.n_agents)
         ]
         self.box_body = self.model.body("box").id
-        self.indicator_geom = self.model.geom("indicator").id
         self._mocap = {
             name: self.model.body(name).mocapid[0]
             for name in (self.model.body(b).name for b in range(self.model.nbody))
@@ -303,9 +302,6 @@ class SimWorld:
     def box_position(self) -> np.ndarray:
         """The true position of the box's centre in the world."""
         return self.data.xpos[self.box_body].copy()
-
-    def indicator_position(self) -> np.ndarray:
-        return self.data.geom_xpos[self.indicator_geom].copy()
 
     def rope_points(self, rope: int) -> np.ndarray:
         """World positions of the rope's link start points plus its free end."""
