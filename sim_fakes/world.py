@@ -247,9 +247,12 @@ class SimulationDiverged(RuntimeError):
 class SimWorld:
     """One MuJoCo model and its state for one scenario; the fakes act on it."""
 
-    def __init__(self, scenario: Scenario, with_human: bool = False):
+    def __init__(self, scenario: Scenario, with_human: bool = False, extend=None):
         self.scenario = scenario
-        self.model = mujoco.MjModel.from_xml_string(build_mjcf(scenario, with_human))
+        xml = build_mjcf(scenario, with_human)
+        # extend(spec) -> spec adds to the world before it compiles (the calibration scene's boards).
+        self.model = mujoco.MjModel.from_xml_string(xml) if extend is None else \
+            extend(mujoco.MjSpec.from_string(xml)).compile()
         self.actors: list = []  # callables run every physics step, e.g. the simulated human
         self.data = mujoco.MjData(self.model)
         self.n_agents = len(scenario.agents)
