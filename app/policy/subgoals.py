@@ -1,0 +1,187 @@
+"""Subgoal planners (paper, Section III-E): a local target inside the S-RPM window for one agent.
+
+Everything is in the agent's base frame, metres; the agent stands at the base origin.
+
+The S-RPM window (the same square as app/perception/maps.SRPMWindow): side `side`, the box in the
+middle of its right edge, its leftward axis u pointing from the box towards the agent's base, so a
+point p is inside when 0 <= (p - box).u <= side and |(p - box).n| <= side / 2 (n is u turned by 90
+degrees). Ropes only pull, so every outcome an agent can cause lies on that side of the box.
+
+LGP: the target when it is inside the window, else where the box-to-target segment leaves the
+window (the box itself when the target lies behind the box, seen from the agent). Its region is the
+whole window.
+
+GIP: the intersection of two areas, inside the window, and the point of it nearest the target.
+- The easy-reach triangle. Our reading of "a base perpendicular to the line segment between the
+  agent and the rigid object ... twice the maximum reaching length": the apex is at the box and the
+  base is centred on the agent's base, perpendicular to the agent-box line, `reach` to either side.
+  Pulling the rope towards any point of the arm's reach moves the box into that triangle.
+- The target tolerance sector: apex at the box, bisector along box -> target, span pi/6, unbounded.
+All three are convex, so the region is a convex polygon: the window square clipped by the five
+half-planes. When it has no area (the target lies away from the agent), the subgoal is the box
+itself and the mask is empty: no outcome of this agent's pulls helps.
+
+The region's mask (w x w bool, the pixels whose centres lie inside) masks the S-RPM and DPN's
+predicted outcome maps (Fig. 2 of the paper). The subgoal's own pixel is always set, so the S-RPM
+blob at the subgoal survives masking.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+SECTOR_SPAN = np.pi / 6  # GIP's target tolerance sector
+_EPS = 1e-9
+
+
+@dataclass(frozen=True)
+class Subgoal:
+    point: np.ndarray  # (2,) base-frame x, y
+    mask: np.ndarray  # (w, w) bool over the S-RPM window
+    region: np.ndarray  # (K, 2) the region's polygon, base frame (K = 0 when it has no area)
+
+
+def window_axes(box_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """u: from the box towards the base (the window's leftward axis); n: u turned by +90 degrees."""
+    box_xy = np.asarray(box_xy, dtype=float)
+    norm = float(np.linalg.norm(box_xy))
+    u = -box_xy / norm if norm > _EPS else np.array([1.0, 0.0])
+    return u, np.array([-u[1], u[0]])
+
+
+def window_corners(box_xy: np.ndarray, side: float) -> np.ndarray:
+    """The window's corners, counter-clockwise, base frame."""
+    box_xy = np.asarray(box_xy, dtype=float)
+    u, n = window_axes(box_xy)
+    h = side / 2
+    return np.array([box_xy - h * n, box_xy + h * n, box_xy + side * u + h * n, box_xy + side * u - h * n])
+
+
+def _halfplanes_window(box_xy, side):
+    """(normals, offsets): inside when normals @ p <= offsets."""
+    u, n = window_axes(box_xy)
+    normals = np.array([-u, u, n, -n])
+    offsets = np.array([-u @ box_xy, u @ box_xy + side, n @ box_xy + side / 2, -n @ box_xy + side / 2])
+    return normals, offsets
+
+
+def _halfplanes_triangle(box_xy, reach):
+    """Apex at the box, base through the agent's base origin, `reach` to either side of it."""
+    box_xy = np.asarray(box_xy, dtype=float)
+    _, n = window_axes(box_xy)
+    vertices = np.array([box_xy, reach * n, -reach * n])  # counter-clockwise or not: fixed below
+    return _halfplanes_polygon(vertices)
+
+
+def _halfplanes_sector(box_xy, target_xy, span):
+    """The sector's two bounding half-planes through the box (a convex sector: span < pi)."""
+    d = np.asarray(target_xy, dtype=float) - box_xy
+    bisector = np.arctan2(d[1], d[0])
+    normals, offsets = [], []
+    for edge, sign in ((bisector + span / 2, 1.0), (bisector - span / 2, -1.0)):
+        direction = np.array([np.cos(edge), np.sin(edge)])
+        outward = sign * np.array([-direction[1], direction[0]])  # points away from the bisector
+        normals.append(outward)
+        offsets.append(outward @ box_xy)
+    return np.array(normals), np.array(offsets)
+
+
+def _halfplanes_polygon(vertices):
+    """The half-planes of a convex polygon given in either orientation."""
+    v = np.asarray(vertices, dtype=float)
+    edges = np.roll(v, -1, axis=0) - v
+    area2 = float(np.sum(v[:, 0] * np.roll(v[:, 1], -1) - np.roll(v[:, 0], -1) * v[:, 1]))
+    outward = np.column_stack([edges[:, 1], -edges[:, 0]]) * (1.0 if area2 > 0 else -1.0)
+    return outward, np.einsum("ij,ij->i", outward, v)
+
+
+def _clip(polygon: np.ndarray, normal: np.ndarray, offset: float) -> np.ndarray:
+    """Sutherland-Hodgman: the part of a convex polygon with normal @ p <= offset."""
+    out = []
+    k = len(polygon)
+    for i in range(k):
+        p, q = polygon[i], polygon[(i + 1) % k]
+        fp, fq = normal @ p - offset, normal @ q - offset
+        if fp <= _EPS:
+            out.append(p)
+        if (fp < -_EPS and fq > _EPS) or (fp > _EPS and fq < -_EPS):
+            out.append(p + (q - p) * (fp / (fp - fq)))
+    return np.array(out).reshape(-1, 2)
+
+
+def _area(polygon: np.ndarray) -> float:
+    if len(polygon) < 3:
+        return 0.0
+    x, y = polygon[:, 0], polygon[:, 1]
+    return 0.5 * abs(float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)))
+
+
+def nearest_in_polygon(polygon: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The point of a convex polygon (with area) nearest to p: p itself when it is inside."""
+    p = np.asarray(p, dtype=float)
+    normals, offsets = _halfplanes_polygon(polygon)
+    if np.all(normals @ p <= offsets + _EPS):
+        return p.copy()
+    a, b = polygon, np.roll(polygon, -1, axis=0)
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), _EPS), 0.0, 1.0)
+    closest = a + t[:, None] * ab
+    return closest[np.argmin(np.linalg.norm(closest - p, axis=1))]
+
+
+def _inside(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    return np.all(points @ normals.T <= offsets + _EPS, axis=-1)
+
+
+def _mask(pixel_xy: np.ndarray, normals, offsets, subgoal: np.ndarray | None) -> np.ndarray:
+    mask = _inside(pixel_xy, normals, offsets)
+    if subgoal is not None:
+        nearest = np.argmin(np.sum((pixel_xy - subgoal) ** 2, axis=-1))
+        mask.flat[nearest] = True
+    return mask
+
+
+def plan_lgp(box_xy, target_xy, side: float, pixel_xy: np.ndarray) -> Subgoal:
+    """Linear greedy planner. `pixel_xy` (w, w, 2): the base-frame centres of the window's pixels."""
+    box_xy, target_xy = np.asarray(box_xy, dtype=float)[:2], np.asarray(target_xy, dtype=float)[:2]
+    normals, offsets = _halfplanes_window(box_xy, side)
+    # Liang-Barsky: the largest s in [0, 1] with box + s (target - box) inside every half-plane.
+    d = target_xy - box_xy
+    s = 1.0
+    for normal, offset in zip(normals, offsets):
+        rate, slack = normal @ d, offset - normal @ box_xy
+        if rate > _EPS:
+            s = min(s, max(slack, 0.0) / rate)
+    point = box_xy + s * d
+    return Subgoal(point, np.ones(pixel_xy.shape[:2], dtype=bool), window_corners(box_xy, side))
+
+
+def plan_gip(box_xy, target_xy, side: float, reach: float, pixel_xy: np.ndarray,
+             span: float = SECTOR_SPAN) -> Subgoal:
+    """Geometric intersection planner; `reach` is the arm's maximum reach (the triangle's half-base)."""
+    box_xy, target_xy = np.asarray(box_xy, dtype=float)[:2], np.asarray(target_xy, dtype=float)[:2]
+    planes = [_halfplanes_window(box_xy, side), _halfplanes_triangle(box_xy, reach)]
+    if np.linalg.norm(target_xy - box_xy) > _EPS:
+        planes.append(_halfplanes_sector(box_xy, target_xy, span))
+    normals = np.concatenate([n for n, _ in planes])
+    offsets = np.concatenate([o for _, o in planes])
+    polygon = window_corners(box_xy, side)
+    for normal, offset in zip(normals[4:], offsets[4:]):
+        polygon = _clip(polygon, normal, offset)
+    if _area(polygon) < 1e-8:
+        return Subgoal(box_xy.copy(), np.zeros(pixel_xy.shape[:2], dtype=bool), np.zeros((0, 2)))
+    point = nearest_in_polygon(polygon, target_xy)
+    return Subgoal(point, _mask(pixel_xy, normals, offsets, point), polygon)
+
+
+PLANNERS = ("gip", "lgp")
+
+
+def plan(planner: str, box_xy, target_xy, side: float, reach: float, pixel_xy: np.ndarray) -> Subgoal:
+    if planner == "gip":
+        return plan_gip(box_xy, target_xy, side, reach, pixel_xy)
+    if planner == "lgp":
+        return plan_lgp(box_xy, target_xy, side, pixel_xy)
+    raise ValueError(f"unknown subgoal planner {planner!r}; valid: {', '.join(PLANNERS)}")
