@@ -160,10 +160,12 @@ def _start_session_run(session, params: dict, settings) -> None:
 
 from app.cli_hw import hw_app, sim_controller  # noqa: E402 - ur_rtde loads only inside the commands
 from app.cli_session import session_app  # noqa: E402
+from app.cli_maps import maps  # noqa: E402
 
 app.add_typer(hw_app, name="hw")
 app.command("sim-controller")(sim_controller)
 app.add_typer(session_app, name="session")
+app.command("maps")(maps)
 
 
 def _print_summary(summary: dict, policy: str) -> None:
