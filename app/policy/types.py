@@ -37,15 +37,20 @@ class Observation:
 
 @dataclass(frozen=True)
 class IGPAction:
-    """Grasp the rope at `grasp` and move through `pull_path`, all in the agent's base frame."""
+    """Grasp the rope at `grasp` and move through `pull_path`, all in the agent's base frame.
+    grasp None: DeRi-Bot's pull-only primitive, the rope end already held moves through `pull_path`."""
 
     agent: int
-    grasp: np.ndarray  # (x, y, z)
+    grasp: np.ndarray | None  # (x, y, z)
     pull_path: tuple[np.ndarray, ...]  # waypoints after the grasp; the last is the pull point
 
 
 class Policy:
     name = "policy"
+
+    def begin_episode(self, truth) -> None:
+        """Called before an episode's first decision with the simulator's WorldTruth (None on hardware):
+        only the oracle baselines read it."""
 
     def decide(self, obs: Observation) -> IGPAction | None:
         """The next IGP action, or None when no agent can act."""
