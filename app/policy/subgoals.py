@@ -2,10 +2,10 @@
 
 Everything is in the agent's base frame, metres; the agent stands at the base origin.
 
-The S-RPM window (the same square as app/perception/maps.SRPMWindow): side `side`, the box in the
-middle of its right edge, its leftward axis u pointing from the box towards the agent's base, so a
-point p is inside when 0 <= (p - box).u <= side and |(p - box).n| <= side / 2 (n is u turned by 90
-degrees). Ropes only pull, so every outcome an agent can cause lies on that side of the box.
+The S-RPM window is app/perception/maps.SRPMWindow: a square with the box in the middle of its right
+edge (in the centre of the right-most column's middle pixel) and its leftward axis pointing from the
+box towards the agent's base. Ropes only pull, so every outcome an agent can cause lies on that side
+of the box. The planners take the window itself, so their region and its pixels agree with p.
 
 LGP: the target when it is inside the window, else where the box-to-target segment leaves the
 window (the box itself when the target lies behind the box, seen from the agent). Its region is the
@@ -43,36 +43,17 @@ class Subgoal:
     region: np.ndarray  # (K, 2) the region's polygon, base frame (K = 0 when it has no area)
 
 
-def window_axes(box_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """u: from the box towards the base (the window's leftward axis); n: u turned by +90 degrees."""
-    box_xy = np.asarray(box_xy, dtype=float)
-    norm = float(np.linalg.norm(box_xy))
-    u = -box_xy / norm if norm > _EPS else np.array([1.0, 0.0])
-    return u, np.array([-u[1], u[0]])
-
-
-def window_corners(box_xy: np.ndarray, side: float) -> np.ndarray:
-    """The window's corners, counter-clockwise, base frame."""
-    box_xy = np.asarray(box_xy, dtype=float)
-    u, n = window_axes(box_xy)
-    h = side / 2
-    return np.array([box_xy - h * n, box_xy + h * n, box_xy + side * u + h * n, box_xy + side * u - h * n])
-
-
-def _halfplanes_window(box_xy, side):
-    """(normals, offsets): inside when normals @ p <= offsets."""
-    u, n = window_axes(box_xy)
-    normals = np.array([-u, u, n, -n])
-    offsets = np.array([-u @ box_xy, u @ box_xy + side, n @ box_xy + side / 2, -n @ box_xy + side / 2])
-    return normals, offsets
+def window_polygon(window) -> np.ndarray:
+    """The window's outline (its outer pixel edges), base frame, for a maps.SRPMWindow."""
+    lo, hi = -0.5, window.size - 0.5
+    return window.to_xy(np.array([[lo, lo], [lo, hi], [hi, hi], [hi, lo]]))
 
 
 def _halfplanes_triangle(box_xy, reach):
     """Apex at the box, base through the agent's base origin, `reach` to either side of it."""
     box_xy = np.asarray(box_xy, dtype=float)
-    _, n = window_axes(box_xy)
-    vertices = np.array([box_xy, reach * n, -reach * n])  # counter-clockwise or not: fixed below
-    return _halfplanes_polygon(vertices)
+    n = np.array([-box_xy[1], box_xy[0]]) / max(float(np.linalg.norm(box_xy)), _EPS)
+    return _halfplanes_polygon(np.array([box_xy, reach * n, -reach * n]))
 
 
 def _halfplanes_sector(box_xy, target_xy, span):
@@ -135,18 +116,17 @@ def _inside(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray) -> np.
     return np.all(points @ normals.T <= offsets + _EPS, axis=-1)
 
 
-def _mask(pixel_xy: np.ndarray, normals, offsets, subgoal: np.ndarray | None) -> np.ndarray:
+def _mask(pixel_xy: np.ndarray, normals, offsets, subgoal: np.ndarray) -> np.ndarray:
     mask = _inside(pixel_xy, normals, offsets)
-    if subgoal is not None:
-        nearest = np.argmin(np.sum((pixel_xy - subgoal) ** 2, axis=-1))
-        mask.flat[nearest] = True
+    mask.flat[np.argmin(np.sum((pixel_xy - subgoal) ** 2, axis=-1))] = True
     return mask
 
 
-def plan_lgp(box_xy, target_xy, side: float, pixel_xy: np.ndarray) -> Subgoal:
-    """Linear greedy planner. `pixel_xy` (w, w, 2): the base-frame centres of the window's pixels."""
-    box_xy, target_xy = np.asarray(box_xy, dtype=float)[:2], np.asarray(target_xy, dtype=float)[:2]
-    normals, offsets = _halfplanes_window(box_xy, side)
+def plan_lgp(window, target_xy) -> Subgoal:
+    """Linear greedy planner in a maps.SRPMWindow (its box is the object's position)."""
+    box_xy, target_xy = window.box_xy, np.asarray(target_xy, dtype=float)[:2]
+    polygon = window_polygon(window)
+    normals, offsets = _halfplanes_polygon(polygon)
     # Liang-Barsky: the largest s in [0, 1] with box + s (target - box) inside every half-plane.
     d = target_xy - box_xy
     s = 1.0
@@ -154,34 +134,33 @@ def plan_lgp(box_xy, target_xy, side: float, pixel_xy: np.ndarray) -> Subgoal:
         rate, slack = normal @ d, offset - normal @ box_xy
         if rate > _EPS:
             s = min(s, max(slack, 0.0) / rate)
-    point = box_xy + s * d
-    return Subgoal(point, np.ones(pixel_xy.shape[:2], dtype=bool), window_corners(box_xy, side))
+    return Subgoal(box_xy + s * d, np.ones((window.size, window.size), dtype=bool), polygon)
 
 
-def plan_gip(box_xy, target_xy, side: float, reach: float, pixel_xy: np.ndarray,
-             span: float = SECTOR_SPAN) -> Subgoal:
+def plan_gip(window, target_xy, reach: float, span: float = SECTOR_SPAN) -> Subgoal:
     """Geometric intersection planner; `reach` is the arm's maximum reach (the triangle's half-base)."""
-    box_xy, target_xy = np.asarray(box_xy, dtype=float)[:2], np.asarray(target_xy, dtype=float)[:2]
-    planes = [_halfplanes_window(box_xy, side), _halfplanes_triangle(box_xy, reach)]
+    box_xy, target_xy = window.box_xy, np.asarray(target_xy, dtype=float)[:2]
+    polygon = window_polygon(window)
+    planes = [_halfplanes_polygon(polygon), _halfplanes_triangle(box_xy, reach)]
     if np.linalg.norm(target_xy - box_xy) > _EPS:
         planes.append(_halfplanes_sector(box_xy, target_xy, span))
     normals = np.concatenate([n for n, _ in planes])
     offsets = np.concatenate([o for _, o in planes])
-    polygon = window_corners(box_xy, side)
     for normal, offset in zip(normals[4:], offsets[4:]):
         polygon = _clip(polygon, normal, offset)
+    empty = np.zeros((window.size, window.size), dtype=bool)
     if _area(polygon) < 1e-8:
-        return Subgoal(box_xy.copy(), np.zeros(pixel_xy.shape[:2], dtype=bool), np.zeros((0, 2)))
+        return Subgoal(box_xy.copy(), empty, np.zeros((0, 2)))
     point = nearest_in_polygon(polygon, target_xy)
-    return Subgoal(point, _mask(pixel_xy, normals, offsets, point), polygon)
+    return Subgoal(point, _mask(window.pixel_grid_xy(), normals, offsets, point), polygon)
 
 
 PLANNERS = ("gip", "lgp")
 
 
-def plan(planner: str, box_xy, target_xy, side: float, reach: float, pixel_xy: np.ndarray) -> Subgoal:
+def plan(planner: str, window, target_xy, reach: float) -> Subgoal:
     if planner == "gip":
-        return plan_gip(box_xy, target_xy, side, reach, pixel_xy)
+        return plan_gip(window, target_xy, reach)
     if planner == "lgp":
-        return plan_lgp(box_xy, target_xy, side, pixel_xy)
+        return plan_lgp(window, target_xy)
     raise ValueError(f"unknown subgoal planner {planner!r}; valid: {', '.join(PLANNERS)}")
