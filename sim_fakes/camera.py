@@ -2,21 +2,23 @@
 
 Noise model: stereo depth error grows with the square of the distance, sigma = z^2 * s / (f * b)
 with the D455's 95 mm baseline and a 0.08 px subpixel error (Intel's D400 depth-error formula);
-no data beyond 6 m, at depth edges and at a few random pixels; 1 mm quantisation as in z16.
+no data beyond 6 m, at depth edges, at a few random pixels and in a few blobs; 1 mm quantisation as in
+z16. How much noise and how many holes comes from the world's Appearance (sim_fakes/appearance.py).
 """
 
 from __future__ import annotations
 
+import cv2
 import mujoco
 import numpy as np
 
 from app.hardware.interfaces import Frame, Intrinsics, RGBDCamera
+from sim_fakes.appearance import PLAIN, Appearance
 from sim_fakes.world import CAMERA_FOVY_DEG, IMAGE_HEIGHT, IMAGE_WIDTH, SimWorld
 
 BASELINE_M = 0.095
 SUBPIXEL = 0.08
 MAX_RANGE_M = 6.0
-HOLE_FRACTION = 0.005
 EDGE_JUMP_M = 0.05
 
 
@@ -26,8 +28,10 @@ def camera_intrinsics(width: int = IMAGE_WIDTH, height: int = IMAGE_HEIGHT) -> I
 
 
 class FakeRGBDCamera(RGBDCamera):
-    def __init__(self, world: SimWorld, renderer: mujoco.Renderer, agent: int, seed: int, depth: bool = True):
+    def __init__(self, world: SimWorld, renderer: mujoco.Renderer, agent: int, seed: int, depth: bool = True,
+                 appearance: Appearance = PLAIN):
         self.world = world
+        self.appearance = appearance
         self.depth = depth  # a colour-only view (watching for the human) skips the depth pass
         self.renderer = renderer
         self.camera = f"cam{agent}"
@@ -50,14 +54,16 @@ class FakeRGBDCamera(RGBDCamera):
 
     def _colour_noise(self, rgb: np.ndarray) -> np.ndarray:
         # Small integer noise (about 3 levels RMS) is as good as Gaussian here, and 5x cheaper.
-        noise = self.rng.integers(-5, 6, size=rgb.shape, dtype=np.int16)
+        n = self.appearance.colour_noise
+        noise = self.rng.integers(-n, n + 1, size=rgb.shape, dtype=np.int16)
         return np.clip(rgb.astype(np.int16) + noise, 0, 255).astype(np.uint8)
 
     def _depth_noise(self, z: np.ndarray) -> np.ndarray:
-        sigma = z * z * SUBPIXEL / (self.intrinsics.fx * BASELINE_M)
+        sigma = z * z * (SUBPIXEL * self.appearance.depth_noise_scale) / (self.intrinsics.fx * BASELINE_M)
         noisy = z + self.rng.standard_normal(z.shape, dtype=np.float32) * sigma
         chance = self.rng.random(z.shape, dtype=np.float32)
-        holes = chance < HOLE_FRACTION
+        holes = chance < self.appearance.hole_fraction
+        holes |= self._hole_patches(z.shape)
         jump = np.zeros_like(z, dtype=bool)
         jump[:, 1:] |= np.abs(np.diff(z, axis=1)) > EDGE_JUMP_M
         jump[1:, :] |= np.abs(np.diff(z, axis=0)) > EDGE_JUMP_M
@@ -66,3 +72,11 @@ class FakeRGBDCamera(RGBDCamera):
         noisy = np.round(noisy * 1000.0) / 1000.0
         noisy[holes] = 0.0
         return noisy.astype(np.float32)
+
+    def _hole_patches(self, shape: tuple[int, int]) -> np.ndarray:
+        mask = np.zeros(shape, dtype=np.uint8)
+        for _ in range(self.appearance.hole_patches):
+            centre = (int(self.rng.integers(0, shape[1])), int(self.rng.integers(0, shape[0])))
+            axes = (int(self.rng.integers(4, 30)), int(self.rng.integers(4, 20)))
+            cv2.ellipse(mask, centre, axes, float(self.rng.uniform(0, 180)), 0, 360, 1, -1)
+        return mask.astype(bool)

@@ -1,12 +1,17 @@
-"""Assemble a fake rig: one MuJoCo world per episode with an arm, gripper and camera per agent."""
+"""Assemble a rig on a MuJoCo world: one world per episode with a camera per agent, and per agent
+either the fake arm and gripper (--fake) or the real UR5e adapter and Robotiq client talking to a
+controller (the loopback emulator) that the world follows (--robot ur5e --camera fake)."""
 
 from __future__ import annotations
+
+from typing import Callable
 
 import mujoco
 import numpy as np
 
+from app.hardware.interfaces import Arm, Clock, Gripper
 from app.hardware.motion_guard import MotionGuard
-from app.rig import Agent, Rig, RigRequest, WorldTruth
+from app.rig import Agent, AgentSpec, Rig, RigRequest, WorldTruth, motion_guard
 from calibration.agent_calibration import AgentCalibration
 from sim_fakes.arm import FakeArm
 from sim_fakes.camera import FakeRGBDCamera
@@ -19,40 +24,82 @@ from sim_fakes.world import IMAGE_HEIGHT, IMAGE_WIDTH, SimWorld, T_base_camera
 
 MONITOR_WIDTH, MONITOR_HEIGHT = 212, 120  # quarter-size views for watching the human: cheap to render
 
+# (world, agent index, guard) -> the agent's arm and gripper
+ArmMaker = Callable[[SimWorld, int, MotionGuard], tuple[Arm, Gripper]]
+
 
 def build_fake_rig(request: RigRequest, seed: int, settings) -> Rig:
-    n_agents = request.n_agents
+    def fake_arm(world: SimWorld, i: int, guard: MotionGuard) -> tuple[Arm, Gripper]:
+        arm = FakeArm(world, i, guard, settings.retreat_xyz)
+        return arm, FakeGripper(world, arm)
+
+    return _build_rig(request, seed, settings, [None] * request.n_agents, fake_arm, SimClock)
+
+
+def build_world_following_rig(request: RigRequest, seed: int, settings) -> Rig:
+    """The UR5e adapter and the Robotiq client against the controllers at the agents' hosts; the world
+    follows each arm (WorldFollower), its ropes decide the grasps (WorldGripper), its cameras look."""
+    from app.hardware.ur5e import open_ur5e_agent
+    from sim_fakes.world_follower import FollowingClock, WorldFollower, WorldGripper
+
+    if request.human is not None:
+        raise ValueError("the simulated human partner needs the fake arms (--fake)")
+
+    def ur5e(world: SimWorld, i: int, guard: MotionGuard) -> tuple[Arm, Gripper]:
+        arm, robotiq = open_ur5e_agent(request.agents[i].host, guard)
+        try:
+            follower = WorldFollower(world, i)
+            arm.on_poll = follower
+            follower(arm.tcp_pose(), arm.joint_positions())  # the world's arm starts where the real one is
+            return arm, WorldGripper(robotiq, world, i, follower)
+        except BaseException:
+            robotiq.disconnect()
+            arm.close()
+            raise
+
+    return _build_rig(request, seed, settings, list(request.agents), ur5e, FollowingClock)
+
+
+def _build_rig(request: RigRequest, seed: int, settings, specs: list[AgentSpec | None], make_arm: ArmMaker,
+               make_clock: Callable[[SimWorld], Clock]) -> Rig:
+    """specs: per agent its hardware description (name, limits), None for a fake agent."""
+    n_agents = len(specs)
     with_human = request.human == "sim"
     world = SimWorld(draw_scenario(seed, n_agents), with_human=with_human)
     renderer = mujoco.Renderer(world.model, IMAGE_HEIGHT, IMAGE_WIDTH)
     renderers = [renderer]
-    guard = MotionGuard(settings.workspace, settings.max_speed, settings.max_acceleration)
-    agents = []
-    for i in range(n_agents):
-        arm = FakeArm(world, i, guard, settings.retreat_xyz)
-        agents.append(
-            Agent(
-                name=f"agent{i}",
-                arm=arm,
-                gripper=FakeGripper(world, arm),
-                camera=FakeRGBDCamera(world, renderer, i, seed=seed * 1000 + i),
-                calibration=AgentCalibration(T_base_camera(), world.T_world_base[i]),
+    agents: list[Agent] = []
+    try:
+        for i, spec in enumerate(specs):
+            arm, gripper = make_arm(world, i, motion_guard(settings, spec))
+            agents.append(
+                Agent(
+                    name=spec.name if spec is not None else f"agent{i}",
+                    arm=arm,
+                    gripper=gripper,
+                    camera=FakeRGBDCamera(world, renderer, i, seed=seed * 1000 + i),
+                    calibration=AgentCalibration(T_base_camera(), world.T_world_base[i]),
+                )
             )
-        )
-    monitors, human = [], None
-    if with_human:
-        small = mujoco.Renderer(world.model, MONITOR_HEIGHT, MONITOR_WIDTH)
-        renderers.append(small)
-        monitors = [FakeRGBDCamera(world, small, i, seed=seed * 1000 + 100 + i, depth=False) for i in range(n_agents)]
-        human = SimulatedHuman(world, request.human_behaviour, seed, np.array(world.scenario.target_xy))
+        monitors, human = [], None
+        if with_human:
+            small = mujoco.Renderer(world.model, MONITOR_HEIGHT, MONITOR_WIDTH)
+            renderers.append(small)
+            monitors = [FakeRGBDCamera(world, small, i, seed=seed * 1000 + 100 + i, depth=False)
+                        for i in range(n_agents)]
+            human = SimulatedHuman(world, request.human_behaviour, seed, np.array(world.scenario.target_xy))
+    except BaseException:  # arms that did connect are stopped and released again
+        Rig(agents, SimClock(world), np.zeros(2), on_close=[r.close for r in renderers]).close(quiet=True)
+        raise
     # Let the freshly laid ropes settle before the first look.
     world.step(1.0)
     truth = WorldTruth(box_position=world.box_position, rope_points=world.rope_points, human=human)
     return Rig(
         agents=agents,
-        clock=SimClock(world),
+        clock=make_clock(world),
         target_world=np.array(world.scenario.target_xy),
         truth=truth,
         on_close=[r.close for r in renderers],
         monitors=monitors,
+        confirm=request.confirm,
     )

@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 
 from app.hardware import ur5e_kinematics as ur5e
+from sim_fakes.appearance import PLAIN, Appearance
 from sim_fakes.scenario import Scenario
 
 TIMESTEP = 0.010  # 8, 10 and 12 ms gave the same box paths to a few mm; 10 ms keeps a margin
@@ -38,9 +39,6 @@ IMAGE_WIDTH, IMAGE_HEIGHT = 848, 480
 TCP_OFFSET = 0.17  # flange to the fingertips' centre (Robotiq 2F-85 is about 0.17 m)
 HOME_Q = np.array([1.57, -1.6, 1.6, -1.57, -1.57, 0.0])  # IK seed: elbow up, wrist down, facing +y
 
-ROPE_RGBA = (0.90, 0.35, 0.05, 1)  # orange
-BOX_RGBA = (0.15, 0.55, 0.20, 1)  # green
-INDICATOR_RGBA = (0.75, 0.10, 0.80, 1)  # magenta
 ARM_RGBA = (0.55, 0.58, 0.62, 1)
 FINGER_RGBA = (0.15, 0.15, 0.15, 1)
 GLOVE_RGBA = (0.15, 0.35, 0.90, 1)  # study participants wear blue gloves, a colour nothing else has
@@ -150,7 +148,8 @@ def _human_xml(n_ropes: int, rope_links: list[int]) -> tuple[str, list[str]]:
     return body, equalities
 
 
-def build_mjcf(scenario: Scenario, with_human: bool = False) -> str:
+def build_mjcf(scenario: Scenario, with_human: bool = False, appearance: Appearance = PLAIN) -> str:
+    look = appearance  # light, floor, colours and shadows: sim_fakes/appearance.py
     depth, width, height = scenario.box_size
     bx, by = scenario.box_xy
     ropes = layout_ropes(scenario)
@@ -203,18 +202,16 @@ def build_mjcf(scenario: Scenario, with_human: bool = False) -> str:
   <option timestep="{TIMESTEP}" integrator="implicitfast" cone="elliptic"/>
   <visual>
     <global offwidth="{IMAGE_WIDTH}" offheight="{IMAGE_HEIGHT}"/>
-    <quality shadowsize="0"/>
+    {look.quality_xml()}{look.headlight_xml()}
     <map znear="0.01" zfar="50"/>
   </visual>
   <asset>
-    <texture name="floor" type="2d" builtin="checker" rgb1="0.42 0.42 0.40" rgb2="0.47 0.46 0.44"
-             width="256" height="256"/>
-    <material name="floor" texture="floor" texrepeat="20 20"/>
+    {look.floor_asset_xml()}
   </asset>
   <default>
     <equality solref="{EQUALITY_SOLREF}"/>
     <default class="rope">
-      <geom type="capsule" size="{ROPE_RADIUS}" density="500" rgba="{rgba(ROPE_RGBA)}" solref="{CONTACT_SOLREF}"
+      <geom type="capsule" size="{ROPE_RADIUS}" density="500" rgba="{rgba(look.rope_rgba)}" solref="{CONTACT_SOLREF}"
             contype="2" conaffinity="0" friction="{FLOOR_FRICTION}"/>
     </default>
     <default class="arm"><geom rgba="{rgba(ARM_RGBA)}" contype="0" conaffinity="0"/></default>
@@ -222,15 +219,15 @@ def build_mjcf(scenario: Scenario, with_human: bool = False) -> str:
     <default class="glove"><geom rgba="{rgba(GLOVE_RGBA)}" contype="0" conaffinity="0"/></default>
   </default>
   <worldbody>
-    <light directional="true" pos="0 0 6" dir="0.2 0.1 -1" diffuse="0.8 0.8 0.8" castshadow="false"/>
+    {look.light_xml()}
     <geom name="floor" type="plane" size="12 12 0.1" material="floor" contype="1" conaffinity="3"
           friction="{FLOOR_FRICTION}"/>
     <body name="box" pos="{bx} {by} {height / 2}">
       <freejoint/>
       <geom name="box" type="box" size="{depth / 2} {width / 2} {height / 2}" mass="{BOX_MASS}"
-            rgba="{rgba(BOX_RGBA)}" friction="{FLOOR_FRICTION}"/>
+            rgba="{rgba(look.box_rgba)}" friction="{FLOOR_FRICTION}"/>
       <geom name="indicator" type="cylinder" size="0.025 0.002" pos="0 0 {height / 2 + 0.002}"
-            rgba="{rgba(INDICATOR_RGBA)}" contype="0" conaffinity="0" mass="0.001"/>
+            rgba="{rgba(look.indicator_rgba)}" contype="0" conaffinity="0" mass="0.001"/>
       {rope_bodies}
     </body>
     {''.join(cameras)}
@@ -247,9 +244,10 @@ class SimulationDiverged(RuntimeError):
 class SimWorld:
     """One MuJoCo model and its state for one scenario; the fakes act on it."""
 
-    def __init__(self, scenario: Scenario, with_human: bool = False, extend=None):
+    def __init__(self, scenario: Scenario, with_human: bool = False, extend=None, appearance: Appearance = PLAIN):
         self.scenario = scenario
-        xml = build_mjcf(scenario, with_human)
+        self.appearance = appearance
+        xml = build_mjcf(scenario, with_human, appearance)
         # extend(spec) -> spec adds to the world before it compiles (the calibration scene's boards).
         self.model = mujoco.MjModel.from_xml_string(xml) if extend is None else \
             extend(mujoco.MjSpec.from_string(xml)).compile()
