@@ -13,6 +13,7 @@ from app.hardware.interfaces import Arm, Clock, Gripper
 from app.hardware.motion_guard import MotionGuard
 from app.rig import Agent, AgentSpec, Rig, RigRequest, WorldTruth, motion_guard
 from calibration.agent_calibration import AgentCalibration
+from sim_fakes.appearance import PLAIN, Appearance
 from sim_fakes.arm import FakeArm
 from sim_fakes.camera import FakeRGBDCamera
 from sim_fakes.clock import SimClock
@@ -28,12 +29,13 @@ MONITOR_WIDTH, MONITOR_HEIGHT = 212, 120  # quarter-size views for watching the 
 ArmMaker = Callable[[SimWorld, int, MotionGuard], tuple[Arm, Gripper]]
 
 
-def build_fake_rig(request: RigRequest, seed: int, settings) -> Rig:
+def build_fake_rig(request: RigRequest, seed: int, settings, appearance: Appearance = PLAIN) -> Rig:
+    """`appearance`: how the world looks (sim_fakes.appearance.draw_appearance(seed) for a random look)."""
     def fake_arm(world: SimWorld, i: int, guard: MotionGuard) -> tuple[Arm, Gripper]:
         arm = FakeArm(world, i, guard, settings.retreat_xyz)
         return arm, FakeGripper(world, arm)
 
-    return _build_rig(request, seed, settings, [None] * request.n_agents, fake_arm, SimClock)
+    return _build_rig(request, seed, settings, [None] * request.n_agents, fake_arm, SimClock, appearance)
 
 
 def build_world_following_rig(request: RigRequest, seed: int, settings) -> Rig:
@@ -61,11 +63,11 @@ def build_world_following_rig(request: RigRequest, seed: int, settings) -> Rig:
 
 
 def _build_rig(request: RigRequest, seed: int, settings, specs: list[AgentSpec | None], make_arm: ArmMaker,
-               make_clock: Callable[[SimWorld], Clock]) -> Rig:
+               make_clock: Callable[[SimWorld], Clock], appearance: Appearance = PLAIN) -> Rig:
     """specs: per agent its hardware description (name, limits), None for a fake agent."""
     n_agents = len(specs)
     with_human = request.human == "sim"
-    world = SimWorld(draw_scenario(seed, n_agents), with_human=with_human)
+    world = SimWorld(draw_scenario(seed, n_agents), with_human=with_human, appearance=appearance)
     renderer = mujoco.Renderer(world.model, IMAGE_HEIGHT, IMAGE_WIDTH)
     renderers = [renderer]
     agents: list[Agent] = []
@@ -77,7 +79,7 @@ def _build_rig(request: RigRequest, seed: int, settings, specs: list[AgentSpec |
                     name=spec.name if spec is not None else f"agent{i}",
                     arm=arm,
                     gripper=gripper,
-                    camera=FakeRGBDCamera(world, renderer, i, seed=seed * 1000 + i),
+                    camera=FakeRGBDCamera(world, renderer, i, seed=seed * 1000 + i, appearance=appearance),
                     calibration=AgentCalibration(T_base_camera(), world.T_world_base[i]),
                 )
             )
@@ -85,7 +87,7 @@ def _build_rig(request: RigRequest, seed: int, settings, specs: list[AgentSpec |
         if with_human:
             small = mujoco.Renderer(world.model, MONITOR_HEIGHT, MONITOR_WIDTH)
             renderers.append(small)
-            monitors = [FakeRGBDCamera(world, small, i, seed=seed * 1000 + 100 + i, depth=False)
+            monitors = [FakeRGBDCamera(world, small, i, seed=seed * 1000 + 100 + i, depth=False, appearance=appearance)
                         for i in range(n_agents)]
             human = SimulatedHuman(world, request.human_behaviour, seed, np.array(world.scenario.target_xy))
     except BaseException:  # arms that did connect are stopped and released again
