@@ -28,11 +28,6 @@ app = typer.Typer(add_completion=False,
                   help="DeRi-IGP: move a box by grasping and pulling its ropes, on UR5e arms or in MuJoCo.")
 
 
-class PolicyName(str, Enum):
-    tda = "tda"
-    g_tda = "g-tda"
-
-
 class HumanPartner(str, Enum):
     none = "none"
     sim = "sim"
@@ -64,11 +59,21 @@ def _root() -> None:
 def run(
     fake: bool = typer.Option(False, "--fake", help="Run in the MuJoCo stand-in world."),
     robot: Optional[str] = typer.Option(None, "--robot", help="Robot type: ur5e."),
-    camera: Optional[str] = typer.Option(None, "--camera", help="Camera type: d455."),
+    camera: Optional[str] = typer.Option(None, "--camera",
+                                         help="Camera type: d455, or fake (the simulated camera on a MuJoCo "
+                                              "world that follows the arms)."),
+    host: list[str] = typer.Option([], "--host", help="A UR controller's address; once per arm."),
+    serial: list[str] = typer.Option([], "--serial", help="A D455's serial; once per arm, in --host order."),
+    record: Optional[Path] = typer.Option(None, "--record", help="Record the camera's streams (.db3)."),
+    replay: Optional[Path] = typer.Option(None, "--replay", help="Play this camera recording instead."),
+    config: Optional[Path] = typer.Option(None, "--config",
+                                          help="Rig config (TOML): agents, limits, settings; flags override it."),
     agents: int = typer.Option(2, "--agents", min=1, max=6, help="Number of agents (fake world)."),
     episodes: int = typer.Option(1, "--episodes", min=1, help="Episodes to run."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of the first episode; episode i uses seed+i."),
-    policy: PolicyName = typer.Option(PolicyName.tda, "--policy", help="Which policy decides the actions."),
+    policy: str = typer.Option("tda", "--policy", help="Which method decides the actions: tda, g-tda, deri-igp-gip, "
+                               "deri-igp-lgp, deri-igp-ns, deri-igp-rg; with --fake also tda-oracle, "
+                               "g-tda-oracle, deri-bot."),
     out: Path = typer.Option(Path("runs/latest"), "--out", help="Folder for summary.json, events.jsonl, PNGs."),
     human: HumanPartner = typer.Option(HumanPartner.none, "--human",
                                        help="A human partner with priority: sim is the simulated one (--fake)."),
@@ -82,35 +87,55 @@ def run(
 ) -> None:
     """Run goal-reaching episodes and report SR, SO, FO and SC."""
     params = dict(fake=fake, robot=robot, camera=camera, agents=agents, episodes=episodes, seed=seed,
-                  policy=policy.value, human=human.value, human_behaviour=human_behaviour.value,
-                  human_timeout=human_timeout)
+                  policy=policy, human=human.value, human_behaviour=human_behaviour.value,
+                  human_timeout=human_timeout, hosts=host, serials=serial,
+                  record=str(record) if record else None, replay=str(replay) if replay else None,
+                  config=str(config) if config else None)
     execute_run(params, out, session, survey)
+
+
+def _operator_confirms(question: str) -> bool:
+    """Ask on the terminal and read one line from stdin: only an explicit y or yes confirms; the end
+    of input (nobody there, a non-interactive run) declines."""
+    console.print(f"[bold yellow]{question}[/] type y and Enter to confirm: ", end="")
+    answer = sys.stdin.readline()
+    console.print()
+    return answer.strip().lower() in ("y", "yes")
 
 
 def execute_run(params: dict, out: Path, session_folder: Path | None, survey: bool,
                 seeds: list[int] | None = None) -> None:
     """Check the run's parameters, run it (into a study session when given), report it."""
-    from app.policy.tda import POLICIES
-    from app.rig import RigRequest, open_episode
+    from dataclasses import replace
+
+    from app.policy.registry import get_method
+    from app.rig import RigRequest
     from app.runner import run_episodes
     from app.session import Session
     from app.settings import Settings
 
     fake, robot, camera, human = params["fake"], params["robot"], params["camera"], params["human"]
-    if not fake and robot is None:
-        raise UserError("say where to run: --fake for the MuJoCo world, or --robot ur5e --camera d455")
-    if not fake:
-        if robot != "ur5e":
-            raise UserError(f"--robot {robot!r} is not supported; the supported robot is ur5e")
-        if camera != "d455":
-            raise UserError(f"--camera {camera!r} is not supported; the supported camera is d455")
+    method = get_method(params["policy"], fake)  # an unknown name fails before anything starts
+    config_path = params.get("config")
+    if not fake and robot is None and config_path is None:
+        raise UserError("say where to run: --fake for the MuJoCo world, or --robot ur5e --host H --camera d455|fake")
     if human == "sim" and not fake:
         raise UserError("--human sim is the simulated partner of the fake world: add --fake")
-    request = RigRequest(fake=fake, robot=robot, camera=camera, n_agents=params["agents"],
-                         human=None if human == "none" else human, human_behaviour=params["human_behaviour"])
-    settings = Settings()
-    if not fake:
-        open_episode(request, settings, params["seed"])  # says clearly what is missing on real hardware
+    if fake:
+        if config_path or robot or params.get("hosts"):
+            raise UserError("--fake runs the fake world's own arms: --robot, --host and --config are for UR5e arms "
+                            "(--camera fake drives them under a simulated camera)")
+        request = RigRequest(fake=True, n_agents=params["agents"], human=None if human == "none" else human,
+                             human_behaviour=params["human_behaviour"])
+        settings = Settings()
+    else:
+        from app.rig_config import hardware_request, load_rig_config
+
+        request, settings = hardware_request(
+            load_rig_config(config_path) if config_path else None, robot, camera, params.get("hosts", []),
+            params.get("serials", []), params.get("record"), params.get("replay"), _operator_confirms)
+        params = {**params, "robot": request.robot, "camera": request.camera, "agents": request.n_agents}
+        robot = f"{request.robot} at {', '.join(a.host for a in request.agents)}, camera {request.camera}"
     session = None
     if session_folder is not None:
         session = Session(session_folder)
@@ -118,7 +143,8 @@ def execute_run(params: dict, out: Path, session_folder: Path | None, survey: bo
         out = session.folder
     out = _prepare_out(out)
     seeds = seeds if seeds is not None else list(range(params["seed"], params["seed"] + params["episodes"]))
-    chosen = POLICIES[params["policy"]](settings.grasp_height, settings.pull_height, settings.reach_margin)
+    chosen = method.policy(settings)
+    request = replace(request, rope_attached=method.rope_attached)
     partner = f", human partner {human} ({params['human_behaviour']}, {params['human_timeout']:g} s timeout)" \
         if human != "none" else ""
     console.print(f"[bold]deri run[/] {'fake MuJoCo world' if fake else robot}: {params['agents']} agents, "
@@ -161,11 +187,13 @@ def _start_session_run(session, params: dict, settings) -> None:
 from app.cli_hw import hw_app, sim_controller  # noqa: E402 - ur_rtde loads only inside the commands
 from app.cli_session import session_app  # noqa: E402
 from app.cli_maps import maps  # noqa: E402
+from app.cli_train import train  # noqa: E402 - torch loads only inside the command
 
 app.add_typer(hw_app, name="hw")
 app.command("sim-controller")(sim_controller)
 app.add_typer(session_app, name="session")
 app.command("maps")(maps)
+app.command("train")(train)
 
 
 def _print_summary(summary: dict, policy: str) -> None:
