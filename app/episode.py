@@ -15,6 +15,7 @@ import numpy as np
 from app.event_log import EventLog
 from app.hardware.interfaces import Frame, MotionAborted
 from app.hardware.motion_guard import PoseRefused
+from app.hardware.ur5e import ArmFault, ProtectiveStop
 from app.igp import execute_igp, retreat
 from app.perception.geometry import transform
 from app.perception.segmentation import ColourThresholds
@@ -41,6 +42,7 @@ class StepRecord:
     box_before: list[float]
     box_after: list[float]
     distance: float
+    protective_stops: int = 0  # cleared by the operator, each followed by a retry of the step
 
 
 @dataclass
@@ -174,7 +176,7 @@ def run_episode(
         if action is None:
             reason = NO_ACTION
             break
-        record = _execute(rig, action, settings, obs, result.steps + 1, turns)
+        record = _execute(rig, action, settings, obs, result.steps + 1, turns, log, seed)
         result.steps += 1
         obs = observe(rig, settings, thresholds, sink(result.steps))
         box_after = _box_xy(rig, obs)
@@ -208,23 +210,34 @@ def run_episode(
 
 
 def _execute(rig: Rig, action: IGPAction, settings: Settings, obs: Observation, step: int,
-             turns: TurnTaking | None) -> StepRecord:
+             turns: TurnTaking | None, log: EventLog, seed: int) -> StepRecord:
     agent = rig.agents[action.agent]
     before = _box_xy(rig, obs)
     world = obs.agents[action.agent]
     refused = None
     grasped = aborted = False
-    try:
-        with _watched(agent.arm, turns):
-            grasped = execute_igp(agent.arm, agent.gripper, rig.clock, action, settings).grasped
-    except MotionAborted:  # the human took over: let go of the rope, stay still, hand the turn back
-        aborted = True
-        agent.gripper.open()
-    except PoseRefused as exc:  # the step is lost, the episode goes on; the arm is already stopped
-        refused = str(exc)
-        agent.arm.stop()
-        agent.gripper.open()
-        retreat(agent.arm, settings)
+    stops = 0
+    while True:
+        try:
+            with _watched(agent.arm, turns):
+                grasped = execute_igp(agent.arm, agent.gripper, rig.clock, action, settings).grasped
+        except MotionAborted:  # the human took over: let go of the rope, stay still, hand the turn back
+            aborted = True
+            agent.gripper.open()
+        except PoseRefused as exc:  # the step is lost, the episode goes on; the arm is already stopped
+            refused = str(exc)
+            agent.arm.stop()
+            agent.gripper.open()
+            retreat(agent.arm, settings)
+        except ProtectiveStop as exc:  # the arm is at rest; the operator decides whether it goes on
+            stops += 1
+            _log_fault(log, seed, step, action.agent, rig, "protective_stop", exc)
+            _clear_protective_stop(rig, agent, settings, log, seed, step, action.agent)
+            continue  # the step again, from the start
+        except ArmFault as exc:  # emergency stop, lost connection, stopped program: the run ends
+            _log_fault(log, seed, step, action.agent, rig, "arm_fault", exc)
+            raise
+        break
     return StepRecord(
         step=step,
         time=rig.clock.now(),
@@ -237,4 +250,25 @@ def _execute(rig: Rig, action: IGPAction, settings: Settings, obs: Observation, 
         box_before=before.tolist() if before is not None else [np.nan, np.nan],
         box_after=[np.nan, np.nan],
         distance=np.nan,
+        protective_stops=stops,
     )
+
+
+def _log_fault(log: EventLog, seed: int, step: int, agent: int, rig: Rig, kind: str, exc: Exception) -> None:
+    log.write({"type": kind, "episode_seed": seed, "step": step, "agent": agent, "time": rig.clock.now(),
+               "error": type(exc).__name__, "message": str(exc)})
+
+
+def _clear_protective_stop(rig: Rig, agent, settings: Settings, log: EventLog, seed: int, step: int,
+                           index: int) -> None:
+    """Unlock through the dashboard, not sooner than 5 s after the stop and only on the operator's
+    explicit yes (rig.confirm); then let go of the rope and retreat, ready to retry. A refusal, or no
+    operator to ask, ends the run: an unattended rig never unlocks itself."""
+    event = {"episode_seed": seed, "step": step, "agent": index}
+    if not agent.arm.clear_protective_stop(rig.confirm):
+        log.write({"type": "protective_stop_kept", **event, "time": rig.clock.now()})
+        raise ProtectiveStop(f"protective stop on agent {agent.name} not cleared: the operator did not confirm "
+                             "the unlock; the run ends here, everything logged so far is kept")
+    log.write({"type": "protective_stop_cleared", **event, "time": rig.clock.now()})
+    agent.gripper.open()
+    retreat(agent.arm, settings)

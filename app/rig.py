@@ -1,18 +1,22 @@
 """The rig: the agents (arm, gripper, camera, calibration) and the clock one episode runs on.
 
 `open_episode` is the one factory between the application and the hardware. Only there does `app/`
-reach into `sim_fakes/`, and only when the user asked for --fake.
+reach into `sim_fakes/`, and only when the user asked for the fake world (--fake) or the simulated
+camera (--camera fake, the MuJoCo world following arms driven through ur-rtde).
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
-from app.errors import NotAvailableYet
+from app.errors import UserError
 from app.hardware.interfaces import Arm, Clock, Gripper, RGBDCamera
+from app.hardware.motion_guard import MotionGuard
+from app.workspace import Workspace
 from calibration.agent_calibration import AgentCalibration
 
 
@@ -34,6 +38,11 @@ class WorldTruth:
     human: object | None = None  # the simulated human partner, whose actions tests check against
 
 
+def never_confirms(question: str) -> bool:
+    """No operator to ask: nothing that needs a person's confirmation is done."""
+    return False
+
+
 @dataclass
 class Rig:
     agents: list[Agent]
@@ -42,21 +51,26 @@ class Rig:
     truth: WorldTruth | None = None
     on_close: list[Callable[[], None]] = field(default_factory=list)
     monitors: list[RGBDCamera] = field(default_factory=list)  # cameras watching for a human partner
+    # Asks the operator a yes/no question (unlocking a protective stop); True only on an explicit yes.
+    confirm: Callable[[str], bool] = never_confirms
 
     def stop_all(self) -> None:
         """Stop every arm; called on every way out of a run."""
         for agent in self.agents:
             agent.arm.stop()
 
-    def close(self) -> None:
-        try:
-            self.stop_all()
-        finally:
-            for agent in self.agents:
-                agent.arm.close()
-                agent.camera.close()
-            for hook in self.on_close:
-                hook()
+    def close(self, quiet: bool = False) -> None:
+        """Stop every arm, then release arms, grippers and cameras; one failing does not keep the
+        others connected. `quiet`: on the way out of another error, do not raise over it."""
+        steps = [self.stop_all]
+        for agent in self.agents:
+            steps.append(agent.arm.close)
+            disconnect = getattr(agent.gripper, "disconnect", None)  # a networked gripper's socket
+            if disconnect is not None:
+                steps.append(disconnect)
+            steps.append(agent.camera.close)
+        steps.extend(self.on_close)
+        run_all(steps, reraise=not quiet)
 
     def __enter__(self) -> "Rig":
         return self
@@ -65,23 +79,114 @@ class Rig:
         self.close()
 
 
+def run_all(steps: list[Callable[[], None]], reraise: bool = True) -> None:
+    """Run every step even when some raise; then re-raise the first error (when `reraise`)."""
+    first: BaseException | None = None
+    for step in steps:
+        try:
+            step()
+        except BaseException as exc:  # noqa: BLE001 - re-raised below, after the rest ran
+            first = first or exc
+    if first is not None and reraise:
+        raise first
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """One agent of a hardware rig, as the rig config file (or the --host/--serial flags) names it."""
+
+    name: str
+    host: str  # the UR controller's address
+    camera_serial: str | None = None  # None: the only D455 connected
+    calibration: str | None = None  # path of the agent's calibration file (real cameras)
+    record: str | None = None  # record the camera's streams to this .db3 file
+    replay: str | None = None  # play this recording instead of a live camera
+    # Hard caps in this agent's motion guard; None: the run's settings.
+    max_speed: float | None = None
+    max_acceleration: float | None = None
+    workspace: Workspace | None = None
+
+
 @dataclass(frozen=True)
 class RigRequest:
     fake: bool
     robot: str | None = None
-    camera: str | None = None
+    camera: str | None = None  # "d455", or "fake": the simulated camera on a world following the arms
     n_agents: int = 2
     human: str | None = None  # None: robots only; "sim": the simulated human partner (fake world)
     human_behaviour: str = "cooperative"
+    task: str = "goal-reaching"  # which scenario family the fake world draws (app/tasks.py)
+    episode_index: int = 0  # the episode's place in its task's series (distant-acquisition: the distance)
+    rope_attached: bool = False  # DeRi-Bot: each gripper holds its rope's end from the start
+    agents: tuple[AgentSpec, ...] = ()  # hardware: one per arm
+    target_xy: tuple[float, float] | None = None  # where the box should go, world frame (real cameras)
+    confirm: Callable[[str], bool] = field(default=never_confirms, compare=False)
+
+
+def motion_guard(settings, spec: AgentSpec | None = None) -> MotionGuard:
+    """The guard every motion of one agent passes: the run's limits, or the agent's own."""
+    spec = spec or AgentSpec("", "")
+    return MotionGuard(spec.workspace or settings.workspace,
+                       spec.max_speed if spec.max_speed is not None else settings.max_speed,
+                       spec.max_acceleration if spec.max_acceleration is not None else settings.max_acceleration)
+
+
+class WallClock(Clock):
+    """Real time, for real arms: waiting waits."""
+
+    def __init__(self):
+        self._t0 = time.monotonic()
+
+    def now(self) -> float:
+        return time.monotonic() - self._t0
+
+    def sleep(self, seconds: float) -> None:
+        if seconds > 0:
+            time.sleep(seconds)
 
 
 def open_episode(request: RigRequest, settings, seed: int) -> Rig:
-    """A rig ready for one episode: a freshly drawn fake world, or the lab's hardware."""
+    """A rig ready for one episode: a freshly drawn fake world, the UR5e arms driving a fresh MuJoCo
+    world that the simulated cameras render, or the lab's arms and cameras."""
     if request.fake:
-        from sim_fakes.rig import build_fake_rig  # the only import of sim_fakes in app/
+        from sim_fakes.rig import build_fake_rig  # sim_fakes only for --fake and --camera fake
 
         return build_fake_rig(request, seed, settings)
-    raise NotAvailableYet(
-        f"--robot {request.robot} --camera {request.camera}: the real UR5e and D455 adapters are not "
-        "built yet (tracked in the hardware issue); use --fake for the MuJoCo stand-in"
-    )
+    if request.camera == "fake":
+        from sim_fakes.rig import build_world_following_rig
+
+        return build_world_following_rig(request, seed, settings)
+    return _open_hardware_rig(request, settings)
+
+
+def _open_hardware_rig(request: RigRequest, settings) -> Rig:
+    """UR5e arms with their Robotiq grippers, and a D455 (or its recording) per agent. Cameras open
+    first: a missing camera is found before any control script runs on an arm."""
+    from app.hardware.d455 import D455Camera, D455Settings
+    from app.hardware.ur5e import open_ur5e_agent
+    from app.rig_config import load_calibration
+
+    if request.target_xy is None:
+        raise UserError("a run on real cameras needs the target: set target_xy in the rig config")
+    clock = WallClock()
+    opened: list[Callable[[], None]] = []
+    agents = []
+    try:
+        cameras, calibrations = [], []
+        for spec in request.agents:
+            if spec.calibration is None:
+                raise UserError(f"agent {spec.name}: no calibration file; set `calibration` in the rig config")
+            calibrations.append(load_calibration(spec.calibration))
+            camera = D455Camera(spec.camera_serial, D455Settings(), replay=spec.replay, record=spec.record,
+                                clock=clock)
+            opened.append(camera.close)
+            cameras.append(camera)
+        for spec, camera, calibration in zip(request.agents, cameras, calibrations):
+            arm, gripper = open_ur5e_agent(spec.host, motion_guard(settings, spec))
+            opened.extend([arm.close, gripper.disconnect])
+            agents.append(Agent(spec.name, arm, gripper, camera, calibration))
+    except BaseException:
+        run_all(list(reversed(opened)), reraise=False)
+        raise
+    return Rig(agents=agents, clock=clock, target_world=np.array(request.target_xy, dtype=float),
+               confirm=request.confirm)

@@ -38,6 +38,9 @@ from sim_fakes.ur_motion import (PathMotion, ServoMotion, Unreachable, VelocityM
 log = logging.getLogger(__name__)
 
 RTDE_PORT, DASHBOARD_PORT, SCRIPT_PORT, ROBOTIQ_PORT = 30004, 29999, 30003, 63352
+# Emulator only, never sent to a real URCap: `SET SIM_OBJECT n` tells the emulated gripper that
+# closing fingers meet an object at position n (1..255; -1: nothing), as a simulated world sees it.
+SIM_OBJECT = "SIM_OBJECT"
 CONTROL_HZ = 500  # e-Series controller and RTDE rate (UR_PROTOCOLS.md: major version > 3 means 500 Hz)
 VERSION = (5, 15, 0, 1)  # reported PolyScope version
 POLL_S = 0.1  # longest wait before a loop looks at the stop flag again
@@ -717,6 +720,12 @@ class URControllerEmulator:
     def _serve_robotiq(self, conn: socket.socket) -> None:
         for line in _lines(conn, self._stopping):
             if self._silent:
+                continue
+            words = line.split()
+            if len(words) == 3 and words[:2] == ["SET", SIM_OBJECT] and words[2].lstrip("-").isdigit():
+                position = int(words[2])
+                self.gripper.object_at = position if 0 < position <= 255 else None
+                conn.sendall(b"ack")
                 continue
             conn.sendall(self.gripper.handle(line.strip()).encode())
 

@@ -4,16 +4,22 @@ For `--robot ur5e --camera fake`: the arm is driven through ur-rtde against the 
 (another process), while the simulated camera, ropes and box live in this process's SimWorld. Set
 `arm.on_poll = WorldFollower(world, agent)`: at every poll of a move it puts the agent's hand where
 the arm's TCP is and advances physics by the wall time that passed, so ropes held by the hand are
-pulled along at the arm's real speed.
+pulled along at the arm's real speed. WorldGripper lets the world decide the grasps of the real
+Robotiq client; FollowingClock keeps wall time. sim_fakes/rig.py assembles them.
 """
 
 from __future__ import annotations
 
 import time
 
+import mujoco
 import numpy as np
 
-from sim_fakes.world import SimWorld
+from app.hardware.interfaces import Clock, Gripper
+from app.hardware.robotiq import RobotiqGripper
+from sim_fakes.gripper import CLOSED_WIDTH, GRASP_TOLERANCE, OPEN_WIDTH
+from sim_fakes.ur_controller import SIM_OBJECT
+from sim_fakes.world import ROPE_RADIUS, SimWorld
 
 MAX_CATCH_UP_S = 0.1  # after a stall, do not simulate a burst: the hand would jump through the rope
 
@@ -24,6 +30,7 @@ class WorldFollower:
         self.gripper_opening = gripper_opening
         self._hand = f"hand{agent}"
         self._last: float | None = None
+        self.q: np.ndarray | None = None  # the arm's joints at the last poll
 
     def __call__(self, T_base_tcp: np.ndarray, q: np.ndarray) -> None:
         now = time.monotonic()
@@ -37,4 +44,72 @@ class WorldFollower:
         elif self._last is None:
             self._last = now
         self.world.set_mocap(self._hand, T_world)
-        self.world.pose_arm(self.agent, q, self.gripper_opening)
+        self.q = np.asarray(q, dtype=float)
+        self.world.pose_arm(self.agent, self.q, self.gripper_opening)
+
+
+class FollowingClock(Clock):
+    """Wall time, as on the real rig (the arms move in real time); a wait also advances the world,
+    so ropes settle while the application waits."""
+
+    def __init__(self, world: SimWorld):
+        self.world = world
+        self._t0 = time.monotonic()
+
+    def now(self) -> float:
+        return time.monotonic() - self._t0
+
+    def sleep(self, seconds: float) -> None:
+        if seconds <= 0:
+            return
+        end = time.monotonic() + seconds
+        self.world.step(seconds)
+        time.sleep(max(0.0, end - time.monotonic()))
+
+
+# Where the 2F-85's fingers stop on a rope: 0 open .. 255 closed over the 85 mm stroke.
+ROPE_STOP_POSITION = round(255 * (1 - 2 * ROPE_RADIUS / OPEN_WIDTH))
+
+
+class WorldGripper(Gripper):
+    """The real Robotiq client on the emulated URCap, its fingers in the MuJoCo world.
+
+    Before closing, the world says whether a rope lies between the fingers (the nearest rope link, as
+    the fake gripper judges it); the emulated gripper is told where its fingers would meet it
+    (ur_controller.SIM_OBJECT), and the grasp counts when the client reads OBJ 2 back. A held rope
+    is tied to the hand, as in the fake world.
+    """
+
+    def __init__(self, robotiq: RobotiqGripper, world: SimWorld, agent: int, follower: WorldFollower):
+        self.robotiq, self.world, self.agent, self.follower = robotiq, world, agent, follower
+        self._hand = world.model.body(f"hand{agent}").id
+        self.held: int | None = None  # equality id while holding a rope link
+
+    def close(self) -> bool:
+        mujoco.mj_kinematics(self.world.model, self.world.data)  # the hand where the arm put it
+        dist, rope, link, along = self.world.nearest_rope_link(self.world.data.xpos[self._hand])
+        on_rope = dist <= GRASP_TOLERANCE
+        self.robotiq.client.set(**{SIM_OBJECT: ROPE_STOP_POSITION if on_rope else -1})
+        grasped = self.robotiq.close()
+        self._show(CLOSED_WIDTH)
+        if grasped and self.held is None:
+            self.held = self.world.tie(f"grasp{self.agent}_{rope}_{link}", f"hand{self.agent}", rope, link, along)
+        return grasped
+
+    def open(self) -> None:
+        if self.held is not None:
+            self.world.untie(self.held)
+            self.held = None
+        self.robotiq.open()
+        self._show(OPEN_WIDTH)
+
+    def is_grasping(self) -> bool:
+        return self.robotiq.is_grasping()
+
+    def disconnect(self) -> None:
+        self.robotiq.disconnect()
+
+    def _show(self, width: float) -> None:
+        self.follower.gripper_opening = width
+        if self.follower.q is not None:
+            self.world.pose_arm(self.agent, self.follower.q, width)
