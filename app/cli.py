@@ -115,7 +115,7 @@ def execute_run(params: dict, out: Path, session_folder: Path | None, survey: bo
     from app.settings import Settings
 
     fake, robot, camera, human = params["fake"], params["robot"], params["camera"], params["human"]
-    method = get_method(params["policy"], fake)  # an unknown name fails before anything starts
+    method = get_method(params["policy"], fake, "--policy")  # an unknown name fails before anything starts
     config_path = params.get("config")
     if not fake and robot is None and config_path is None:
         raise UserError("say where to run: --fake for the MuJoCo world, or --robot ur5e --host H --camera d455|fake")
@@ -186,12 +186,14 @@ def _start_session_run(session, params: dict, settings) -> None:
 
 from app.cli_hw import hw_app, sim_controller  # noqa: E402 - ur_rtde loads only inside the commands
 from app.cli_session import session_app  # noqa: E402
+from app.cli_eval import eval_command  # noqa: E402
 from app.cli_maps import maps  # noqa: E402
 from app.cli_train import train  # noqa: E402 - torch loads only inside the command
 
 app.add_typer(hw_app, name="hw")
 app.command("sim-controller")(sim_controller)
 app.add_typer(session_app, name="session")
+app.command("eval")(eval_command)
 app.command("maps")(maps)
 app.command("train")(train)
 

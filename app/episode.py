@@ -16,11 +16,12 @@ from app.event_log import EventLog
 from app.hardware.interfaces import Frame, MotionAborted
 from app.hardware.motion_guard import PoseRefused
 from app.hardware.ur5e import ArmFault, ProtectiveStop
-from app.igp import execute_igp, retreat
+from app.igp import retreat
 from app.perception.geometry import transform
 from app.perception.segmentation import ColourThresholds
 from app.perception.state import perceive
 from app.policy.types import AgentObservation, IGPAction, Observation, Policy
+from app.primitives import execute_action
 from app.rig import Rig
 from app.settings import Settings
 from app.termination import (
@@ -133,14 +134,18 @@ def run_episode(
     on_step: Callable[[StepRecord], None] | None = None,
     turns: TurnTaking | None = None,
     frames: Callable[[int], FrameSink] | None = None,
+    box_may_be_unseen: bool = False,
 ) -> EpisodeResult:
     """One episode; with `turns`, every robot action waits for the human partner's idle timeout.
-    `frames(step)` gives where the frames seen after that step go (step 0: before the first)."""
+    `frames(step)` gives where the frames seen after that step go (step 0: before the first).
+    `box_may_be_unseen` (distant-acquisition): while a rope is seen, an unseen box does not end it."""
     sink = frames or (lambda step: None)
     thresholds = thresholds or ColourThresholds()
     target = np.asarray(rig.target_world, dtype=float)
-    for agent in rig.agents:  # arms start out of the cameras' view
-        retreat(agent.arm, settings)
+    for agent in rig.agents:  # arms start out of the cameras' view, but for one holding its rope's end
+        if not agent.gripper.is_grasping():
+            retreat(agent.arm, settings)
+    policy.begin_episode(rig.truth)
     obs = observe(rig, settings, thresholds, sink(0))
     box = _box_xy(rig, obs)
     result = EpisodeResult(
@@ -156,7 +161,7 @@ def run_episode(
     true_distances = [float(np.linalg.norm(box - target))] if box is not None else []
     result.box_path.append(box.tolist() if box is not None else [np.nan, np.nan])
     perceived = [float(np.linalg.norm(obs.box_world - target))] if obs.box_world is not None else []
-    reason = None if obs.box_world is not None else OBJECT_OUT_OF_VIEW
+    reason = None if obs.box_world is not None or box_may_be_unseen else OBJECT_OUT_OF_VIEW
     while reason is None:
         if result.steps >= settings.max_steps:
             reason = STEP_LIMIT
@@ -191,6 +196,8 @@ def run_episode(
         if on_step is not None:
             on_step(record)
         if obs.box_world is None:
+            if box_may_be_unseen and any(a.view.rope_visible for a in obs.agents):
+                continue  # beyond the camera's depth range; the rope still leads to it
             reason = OBJECT_OUT_OF_VIEW
             break
         perceived.append(float(np.linalg.norm(obs.box_world - target)))
@@ -213,6 +220,7 @@ def _execute(rig: Rig, action: IGPAction, settings: Settings, obs: Observation, 
              turns: TurnTaking | None, log: EventLog, seed: int) -> StepRecord:
     agent = rig.agents[action.agent]
     before = _box_xy(rig, obs)
+    held_at = agent.arm.tcp_pose()[:3, 3]  # where a held rope end starts (DeRi-Bot's pulls)
     world = obs.agents[action.agent]
     refused = None
     grasped = aborted = False
@@ -220,7 +228,7 @@ def _execute(rig: Rig, action: IGPAction, settings: Settings, obs: Observation, 
     while True:
         try:
             with _watched(agent.arm, turns):
-                grasped = execute_igp(agent.arm, agent.gripper, rig.clock, action, settings).grasped
+                grasped = execute_action(agent.arm, agent.gripper, rig.clock, action, settings).grasped
         except MotionAborted:  # the human took over: let go of the rope, stay still, hand the turn back
             aborted = True
             agent.gripper.open()
@@ -242,7 +250,7 @@ def _execute(rig: Rig, action: IGPAction, settings: Settings, obs: Observation, 
         step=step,
         time=rig.clock.now(),
         agent=action.agent,
-        grasp_world=world.to_world(action.grasp).tolist(),
+        grasp_world=world.to_world(action.grasp if action.grasp is not None else held_at).tolist(),
         pull_world=[world.to_world(p).tolist() for p in action.pull_path],
         grasped=grasped,
         refused=refused,

@@ -19,7 +19,8 @@ from sim_fakes.camera import FakeRGBDCamera
 from sim_fakes.clock import SimClock
 from sim_fakes.gripper import FakeGripper
 from sim_fakes.human import SimulatedHuman
-from sim_fakes.scenario import draw_scenario
+from sim_fakes.held_rope import hold_rope_ends
+from sim_fakes.scenario import draw_task_scenario
 from sim_fakes.world import IMAGE_HEIGHT, IMAGE_WIDTH, SimWorld, T_base_camera
 
 
@@ -67,7 +68,8 @@ def _build_rig(request: RigRequest, seed: int, settings, specs: list[AgentSpec |
     """specs: per agent its hardware description (name, limits), None for a fake agent."""
     n_agents = len(specs)
     with_human = request.human == "sim"
-    world = SimWorld(draw_scenario(seed, n_agents), with_human=with_human, appearance=appearance)
+    scenario = draw_task_scenario(request.task, seed, n_agents, request.episode_index)
+    world = SimWorld(scenario, with_human=with_human, appearance=appearance)
     renderer = mujoco.Renderer(world.model, IMAGE_HEIGHT, IMAGE_WIDTH)
     renderers = [renderer]
     agents: list[Agent] = []
@@ -95,6 +97,8 @@ def _build_rig(request: RigRequest, seed: int, settings, specs: list[AgentSpec |
         raise
     # Let the freshly laid ropes settle before the first look.
     world.step(1.0)
+    if request.rope_attached:  # DeRi-Bot's setup: every gripper holds its rope's end from the start
+        hold_rope_ends(world, agents, settings)
     truth = WorldTruth(box_position=world.box_position, rope_points=world.rope_points, human=human)
     return Rig(
         agents=agents,

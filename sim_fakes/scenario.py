@@ -134,6 +134,92 @@ def pullable(box: np.ndarray, target: np.ndarray, agents: list[AgentPlacement]) 
     return False
 
 
+# fixed-position (paper, V-C2): DeRi-Bot's dual-robot evaluation keeps both robots where they are and
+# draws only the box's start and the target. Wang & Qureshi (2023) give no coordinates we could copy,
+# so ours: two agents on a circle around the scene centre, 120 degrees apart (the middle of the
+# goal-reaching task's 80-160 degree range, which keeps a wide cone of pullable directions), facing
+# the centre from 2.8 m, so that a 2.5-4.0 m rope with goal-reaching's slack reaches each arm.
+FIXED_AGENT_DISTANCE = 2.8
+FIXED_SEPARATION = np.radians(120.0)
+FIXED_BOX_DISC_RADIUS = 0.4
+FIXED_ROPE_END_AHEAD = 0.45
+# distant-acquisition (paper, V-D): one agent at the origin facing +x, the box 4.5 + 0.5 i m away in
+# episode i, within 15 degrees of the agent's heading; the rope runs from it to the arm's reach with
+# goal-reaching's slack, whatever length that takes; the target is 0.1 m ahead of the agent.
+DISTANT_FIRST_M = 4.5
+DISTANT_STEP_M = 0.5
+DISTANT_BEARING = np.radians(15.0)
+DISTANT_TARGET_AHEAD = 0.1
+
+
+def fixed_agents() -> tuple[AgentPlacement, AgentPlacement]:
+    agents = []
+    for angle in (0.0, FIXED_SEPARATION):
+        x, y = FIXED_AGENT_DISTANCE * np.cos(angle), FIXED_AGENT_DISTANCE * np.sin(angle)
+        agents.append(AgentPlacement(float(x), float(y), float(np.arctan2(-y, -x))))
+    return tuple(agents)
+
+
+def _rope_end(rng: np.random.Generator, agent: AgentPlacement, ahead: float) -> tuple[float, float]:
+    end = np.array([agent.x, agent.y]) + agent.T_world_base()[:2, :2] @ np.array([ahead, rng.uniform(-0.12, 0.12)])
+    return float(end[0]), float(end[1])
+
+
+def _box_size(rng: np.random.Generator) -> tuple[float, float, float]:
+    return tuple(float(rng.uniform(*r)) for r in (BOX_DEPTH_RANGE, BOX_WIDTH_RANGE, BOX_HEIGHT_RANGE))
+
+
+def draw_fixed_position_scenario(seed: int, max_tries: int = 10_000) -> Scenario:
+    """The fixed-position task: agents always at fixed_agents(); box start, target, box size and rope
+    lengths drawn per seed under goal-reaching's rules."""
+    rng = np.random.default_rng(seed)
+    agents = fixed_agents()
+    for _ in range(max_tries):
+        box = _uniform_disc(rng, FIXED_BOX_DISC_RADIUS)
+        ends = [_rope_end(rng, a, FIXED_ROPE_END_AHEAD) for a in agents]
+        ropes = [float(np.linalg.norm(np.array(e) - box) + rng.uniform(*ROPE_SLACK_RANGE)) for e in ends]
+        if not all(ROPE_LENGTH_RANGE[0] <= r <= ROPE_LENGTH_RANGE[1] for r in ropes):
+            continue
+        target = box + _uniform_annulus(rng, *TARGET_DISTANCE_RANGE)
+        if not pullable(box, target, list(agents)):
+            continue
+        if not all(in_view(a, box) and in_view(a, target) for a in agents):
+            continue
+        if any(np.hypot(target[0] - a.x, target[1] - a.y) < MIN_TARGET_AGENT_DISTANCE for a in agents):
+            continue
+        return Scenario(seed=seed, agents=agents, box_size=_box_size(rng), box_xy=(float(box[0]), float(box[1])),
+                        rope_lengths=tuple(ropes), rope_end_xy=tuple(ends),
+                        target_xy=(float(target[0]), float(target[1])))
+    raise RuntimeError(f"no valid fixed-position scenario for seed {seed}")
+
+
+def distant_box_distance(index: int) -> float:
+    return DISTANT_FIRST_M + DISTANT_STEP_M * index
+
+
+def draw_distant_scenario(seed: int, index: int) -> Scenario:
+    """The distant-acquisition task's episode `index`: the box distant_box_distance(index) from the agent."""
+    rng = np.random.default_rng(seed)
+    agent = AgentPlacement(0.0, 0.0, 0.0)
+    bearing = rng.uniform(-DISTANT_BEARING, DISTANT_BEARING)
+    box = distant_box_distance(index) * np.array([np.cos(bearing), np.sin(bearing)])
+    end = _rope_end(rng, agent, rng.uniform(*ROPE_END_AHEAD))
+    rope = float(np.linalg.norm(np.array(end) - box) + rng.uniform(*ROPE_SLACK_RANGE))
+    return Scenario(seed=seed, agents=(agent,), box_size=_box_size(rng), box_xy=(float(box[0]), float(box[1])),
+                    rope_lengths=(rope,), rope_end_xy=(end,), target_xy=(DISTANT_TARGET_AHEAD, 0.0))
+
+
+def draw_task_scenario(task: str, seed: int, n_agents: int, index: int = 0) -> Scenario:
+    """The scenario of one episode of a task (names as in app/tasks.py)."""
+    if task == "goal-reaching":
+        return draw_scenario(seed, n_agents)
+    if task == "fixed-position":
+        return draw_fixed_position_scenario(seed)
+    if task == "distant-acquisition":
+        return draw_distant_scenario(seed, index)
+    raise ValueError(f"no scenario for task {task!r}")
+
+
 def _uniform_disc(rng: np.random.Generator, radius: float) -> np.ndarray:
     return _uniform_annulus(rng, 0.0, radius)
 

@@ -9,12 +9,17 @@ the object along the object-to-target vector, then pull along that direction.
 Choices the paper leaves open, ours: the acting agent is the one the box would move most directly
 towards the target by being pulled towards it (ropes only pull); the grasp is the reachable rope
 point furthest from the base, which takes up the most slack and so puts the rope under tension.
+
+The paper's TDA and G-TDA "directly utilize simulator feedback" (Section V-C1); `tda-oracle` and
+`g-tda-oracle` do that: the same decisions on the simulator's true box position and each agent's
+own rope, so they run only in the fake world.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from app.perception.state import AgentView
 from app.policy.types import AgentObservation, IGPAction, Observation, Policy
 
 
@@ -82,4 +87,55 @@ class GoalDirectedTensionDriven(TensionDriven):
     goal_directed = True
 
 
-POLICIES = {cls.name: cls for cls in (TensionDriven, GoalDirectedTensionDriven)}
+ORACLE_ROPE_SPACING = 0.01  # m between the points the true rope is resampled at (links are 0.15 m)
+ON_FLOOR = 0.03  # m: rope higher than this is not lying on the floor, where TDA grasps
+
+
+def true_observation(obs: Observation, truth) -> Observation:
+    """`obs` with the box and every agent's rope replaced by the simulator's truth: the true box
+    centre, and agent i's own rope (rope i) densely resampled where it lies on the floor."""
+    box = np.asarray(truth.box_position(), dtype=float)
+    agents = []
+    for i, agent in enumerate(obs.agents):
+        T_base_world = np.linalg.inv(agent.T_world_base)
+        rope = _resample(np.asarray(truth.rope_points(i), dtype=float), ORACLE_ROPE_SPACING)
+        rope = rope[rope[:, 2] < ON_FLOOR]
+        rope_base = (T_base_world[:3, :3] @ rope.T).T + T_base_world[:3, 3]
+        box_base = T_base_world[:3, :3] @ box + T_base_world[:3, 3]
+        view = AgentView(box_base, agent.view.box_pixels, rope_base, len(rope_base) > 0)
+        agents.append(AgentObservation(view, agent.T_world_base, agent.workspace))
+    return Observation(agents, box[:2].copy(), obs.target_world)
+
+
+def _resample(points: np.ndarray, spacing: float) -> np.ndarray:
+    """Points every `spacing` metres along the polyline `points` (N x 3)."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    at = np.arange(0.0, s[-1] + 1e-9, spacing)
+    return np.column_stack([np.interp(at, s, points[:, k]) for k in range(3)])
+
+
+class OracleTensionDriven(TensionDriven):
+    """TDA deciding on the simulator's truth instead of what the cameras perceive."""
+
+    name = "tda-oracle"
+
+    def __init__(self, grasp_height: float, pull_height: float, reach_margin: float):
+        super().__init__(grasp_height, pull_height, reach_margin)
+        self.truth = None
+
+    def begin_episode(self, truth) -> None:
+        if truth is None:
+            raise ValueError(f"{self.name} reads the simulator's truth: it runs only in the fake world")
+        self.truth = truth
+
+    def decide(self, obs: Observation) -> IGPAction | None:
+        return super().decide(true_observation(obs, self.truth))
+
+
+class OracleGoalDirectedTensionDriven(OracleTensionDriven):
+    name = "g-tda-oracle"
+    goal_directed = True
+
+
+POLICIES = {cls.name: cls for cls in (TensionDriven, GoalDirectedTensionDriven, OracleTensionDriven,
+                                      OracleGoalDirectedTensionDriven)}

@@ -1,0 +1,97 @@
+"""Every method by the name `deri run --policy` and `deri eval --methods` know it, and what it needs.
+
+A method is built lazily: the learned ones import torch and load their checkpoints only when chosen,
+so a missing checkpoint matters only to a run that asks for that method. Learned methods come from
+`app.policy.deri_igp.make_policy(name, settings, models_dir) -> Policy`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from app.errors import UserError
+from app.policy.types import Policy
+from app.settings import Settings
+
+DEFAULT_MODELS = Path("models/cpu")  # the shipped checkpoints (gpn.pt, ppn.pt, dpn.pt)
+
+
+@dataclass(frozen=True)
+class Method:
+    name: str
+    summary: str
+    build: Callable[[Settings, Path], Policy]
+    oracle: bool = False  # reads the simulator's true state: fake world only
+    rope_attached: bool = False  # DeRi-Bot: each agent holds its rope's end from the start, pulls only
+    learned: bool = False  # needs the trained networks
+
+    def policy(self, settings: Settings, models_dir: Path = DEFAULT_MODELS) -> Policy:
+        return self.build(settings, models_dir)
+
+
+def _tda(name: str) -> Callable[[Settings, Path], Policy]:
+    def build(settings: Settings, models_dir: Path) -> Policy:
+        from app.policy.tda import POLICIES
+
+        return POLICIES[name](settings.grasp_height, settings.pull_height, settings.reach_margin)
+
+    return build
+
+
+def _learned(name: str) -> Callable[[Settings, Path], Policy]:
+    def build(settings: Settings, models_dir: Path) -> Policy:
+        try:
+            module = importlib.import_module("app.policy.deri_igp")
+        except ModuleNotFoundError as exc:
+            if exc.name != "app.policy.deri_igp":
+                raise
+            raise UserError(f"{name}: the learned policy (app/policy/deri_igp.py) is not installed") from None
+        return module.make_policy(name, settings, models_dir)
+
+    return build
+
+
+METHODS: dict[str, Method] = {m.name: m for m in (
+    Method("deri-igp-gip", "DeRi-IGP, geometric intersection subgoal planner", _learned("deri-igp-gip"),
+           learned=True),
+    Method("deri-igp-lgp", "DeRi-IGP, linear greedy subgoal planner", _learned("deri-igp-lgp"), learned=True),
+    Method("deri-igp-ns", "DeRi-IGP without action sampling", _learned("deri-igp-ns"), learned=True),
+    Method("deri-igp-rg", "DeRi-IGP with a random grasp on the reachable rope", _learned("deri-igp-rg"),
+           learned=True),
+    Method("deri-bot", "DeRi-Bot: rope end held from the start, pull only", _learned("deri-bot"),
+           rope_attached=True, learned=True),
+    Method("tda", "tension-driven, on the perceived state", _tda("tda")),
+    Method("g-tda", "goal-directed tension-driven, on the perceived state", _tda("g-tda")),
+    Method("tda-oracle", "tension-driven, on the simulator's true state", _tda("tda-oracle"), oracle=True),
+    Method("g-tda-oracle", "goal-directed tension-driven, on the simulator's true state", _tda("g-tda-oracle"),
+           oracle=True),
+)}
+
+
+def get_method(name: str, fake: bool = True, option: str = "method") -> Method:
+    """The method called `name`; one line naming the valid ones when there is none, or when an oracle
+    is asked for on hardware."""
+    method = METHODS.get(name)
+    if method is None:
+        raise UserError(f"unknown {option} {name!r}; valid methods: {', '.join(METHODS)}")
+    if method.oracle and not fake:
+        raise UserError(f"{name} reads the simulator's true state and runs only with --fake; "
+                        f"on hardware use {name.removesuffix('-oracle')}")
+    if method.rope_attached and not fake:
+        raise UserError(f"{name} starts with each rope's end in its gripper, which only the fake world sets up: "
+                        "add --fake")
+    return method
+
+
+def parse_methods(text: str, fake: bool = True) -> list[Method]:
+    """A comma-separated list of method names, each once."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise UserError(f"--methods is empty; valid methods: {', '.join(METHODS)}")
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise UserError(f"--methods names {', '.join(repeated)} more than once")
+    return [get_method(n, fake, "--methods entry") for n in names]
