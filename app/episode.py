@@ -18,7 +18,7 @@ from app.hardware.motion_guard import PoseRefused
 from app.hardware.ur5e import ArmFault, ProtectiveStop
 from app.igp import retreat
 from app.perception.geometry import transform
-from app.perception.segmentation import ColourThresholds
+from app.perception.segmentation import ColourThresholds, segment
 from app.perception.state import perceive
 from app.policy.types import AgentObservation, IGPAction, Observation, Policy
 from app.primitives import execute_action
@@ -72,7 +72,9 @@ def observe(rig: Rig, settings: Settings, thresholds: ColourThresholds, sink: Fr
         if sink is not None:
             sink(i, frame)
         view = perceive(frame, agent.calibration, thresholds)
-        agents.append(AgentObservation(view, agent.calibration.T_world_base, settings.workspace))
+        labels = segment(frame, thresholds)  # the learned policy's maps need them at full resolution
+        agents.append(AgentObservation(view, agent.calibration.T_world_base, settings.workspace, frame, labels,
+                                       agent.calibration, agent.arm.tcp_pose()[:3, 3].copy()))
         if view.box_base is not None:
             p = transform(agent.calibration.T_world_base, view.box_base[None])[0]
             seen.append((view.box_pixels, p[:2]))

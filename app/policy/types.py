@@ -6,8 +6,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from app.hardware.interfaces import Frame
 from app.perception.state import AgentView
 from app.workspace import Workspace
+from calibration.agent_calibration import AgentCalibration
 
 
 @dataclass(frozen=True)
@@ -15,6 +17,11 @@ class AgentObservation:
     view: AgentView
     T_world_base: np.ndarray
     workspace: Workspace
+    # What the learned policy makes its maps from (app/perception/maps.py); None where not observed.
+    frame: Frame | None = None
+    labels: np.ndarray | None = None  # the frame's full-resolution segmentation
+    calibration: AgentCalibration | None = None
+    tcp_base: np.ndarray | None = None  # (3,) the tool centre point: where DeRi-Bot's held rope end is
 
     @property
     def base_xy_world(self) -> np.ndarray:
@@ -55,3 +62,7 @@ class Policy:
     def decide(self, obs: Observation) -> IGPAction | None:
         """The next IGP action, or None when no agent can act."""
         raise NotImplementedError
+
+    def explain(self) -> dict | None:
+        """What the last decision weighed, as a JSON-able dict for the event log; None if nothing to say."""
+        return None

@@ -1,0 +1,409 @@
+"""The learned DeRi-IGP policy (paper, Sections III-C to III-F), its ablations and DeRi-Bot's decision.
+
+One decision, for all agents at once:
+1. Per agent, the subgoal planner (LGP or GIP, app/policy/subgoals.py) turns the box and the target
+   into a local goal in the box's S-RPM window, and the maps d, s, r, v, p are made for it. v and p
+   carry the subgoal, not the far target: the nets learned from one-step outcomes (hindsight goals).
+   p is masked by the subgoal region (Fig. 2).
+2. GPN's probability map, restricted to reachable rope pixels (r == 1) the workspace admits, is
+   sampled for the grasp pixel (rg: uniformly over those pixels); its ground point, snapped to the
+   nearest rope pixel of the full image, is the grasp. One GPN batch for all agents.
+3. PPN gives the pull point (one batch). m more pull points are drawn from a Gaussian around it in
+   x and y (variance 0.5 m^2 per axis in the paper; z stays PPN's: the pull height). Every pull point
+   is projected into the arm's workspace (reach less the policies' margin) and the straight pull from
+   the grasp is cut where it would leave it; a sample whose pull ends up shorter than MIN_PULL_M is
+   redrawn, and dropped after REDRAWS tries (Decision.dropped counts them).
+4. DPN predicts the box's outcome S-RPM for every candidate of every agent in ONE batch.
+5. Selection (the paper: the action "that minimizes the object-target distance"; all agents'
+   candidates are compared). Each outcome map is read at its peak, refined to the weighted centroid of
+   the 3 x 3 cells around it. The region mask applies as Fig. 2 says: a candidate counts as reaching
+   its region when the masked map's peak is at least half the unmasked peak (the most likely outcome
+   lies in the region, not only a tail of it). Candidates predicted to reach their region and bring the
+   box nearer the target than it is now compete on the predicted distance of the masked reading; when
+   there is none, every candidate competes on its unmasked reading. Distances are to the episode's
+   target, in the world frame, so agents with different subgoals stay comparable (distance to one's
+   own subgoal would favour an agent whose subgoal is the box itself, which a pull that does nothing
+   reaches).
+
+DeRi-Bot (grasp None): each gripper already holds its rope's end; there is no GPN. The held end (the
+tool centre point) is the pull's start and, drawn into s, the grasp pixel PPN and DPN see; the same
+sampling and DPN selection follow.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from app.errors import UserError
+from app.perception.maps import (
+    AgentMaps, MapConfig, SRPMWindow, cell_ground_points, ground_to_map_pixel, make_maps, map_pixel_to_ground,
+)
+from app.perception.segmentation import ROPE
+from app.policy import encoding
+from app.policy.subgoals import PLANNERS, Subgoal, plan
+from app.policy.types import AgentObservation, IGPAction, Observation, Policy
+from app.settings import Settings
+from app.workspace import Workspace
+
+MIN_PULL_M = 0.05  # a shorter pull hardly moves the rope: not worth a DPN evaluation
+REDRAWS = 20  # tries for a sample whose pull is too short after projection
+REGION_PEAK_FRACTION = 0.5  # the masked peak must be this share of the unmasked one to count as in-region
+GRASP_SOURCES = ("gpn", "random", "held")
+
+
+@dataclass(frozen=True)
+class DeRiIGPOptions:
+    planner: str = "gip"  # "gip" or "lgp"
+    grasp: str = "gpn"  # "gpn", "random" (rg: uniform over the RRM) or "held" (DeRi-Bot's attached rope end)
+    extra_samples: int = 10  # m; 0: no sampling (ns)
+    variance_m2: float = 0.5  # per axis, x and y (paper, Section III-C)
+    seed: int | None = 0
+
+
+METHOD_OPTIONS: dict[str, DeRiIGPOptions] = {
+    "deri-igp-gip": DeRiIGPOptions(planner="gip"),
+    "deri-igp-lgp": DeRiIGPOptions(planner="lgp"),
+    "deri-igp-ns": DeRiIGPOptions(planner="gip", extra_samples=0),
+    "deri-igp-rg": DeRiIGPOptions(planner="gip", grasp="random"),
+    # the same planner, sampling and selection as deri-igp-gip: only the primitive differs (Table II)
+    "deri-bot": DeRiIGPOptions(planner="gip", grasp="held"),
+}
+
+
+@dataclass(frozen=True)
+class Candidate:
+    agent: int
+    grasp_base: np.ndarray | None  # (3,); None: the held rope end (DeRi-Bot)
+    grasp_pixel: np.ndarray  # (row, col) in the agent's w x w camera map
+    start_base: np.ndarray  # (3,) where the pull starts: the grasp, or the held end
+    pull_base: np.ndarray  # (3,) feasible pull point
+    proposed: bool  # PPN's own pull point (False: a Gaussian sample)
+    predicted_rc: np.ndarray  # (row, col) of the reading used for the score, in the agent's S-RPM window
+    predicted_world: np.ndarray  # (2,) the same point, world frame
+    in_region: bool
+    score: float  # predicted box-target distance the selection compares; inf: not in the running
+
+
+@dataclass(frozen=True)
+class AgentDecision:
+    """What one agent's proposals were made from (for the decision's PNG and the log)."""
+
+    agent: int
+    maps: AgentMaps  # with p already masked by the subgoal region
+    subgoal: Subgoal
+    grasp_probabilities: np.ndarray | None  # (w, w) GPN output, None without GPN
+    grasp_pixel: np.ndarray
+    grasp_base: np.ndarray | None
+    ppn_pull_base: np.ndarray  # PPN's raw output, before projection
+    dropped: int  # samples dropped as infeasible
+
+
+@dataclass(frozen=True)
+class Decision:
+    method: str
+    agents: list[AgentDecision]
+    candidates: list[Candidate]
+    outcome_maps: np.ndarray  # (len(candidates), w, w) DPN's predictions, in candidate order
+    chosen: int  # index into candidates
+    box_world: np.ndarray
+    target_world: np.ndarray
+    competed_on_region: bool  # True: some candidate was predicted to reach its region and make progress
+
+    @property
+    def dropped(self) -> int:
+        return sum(a.dropped for a in self.agents)
+
+    def summary(self) -> dict:
+        """A JSON line for the event log."""
+        best = self.candidates[self.chosen]
+        return {
+            "method": self.method,
+            "chosen": {"agent": best.agent, "proposed": best.proposed, "score": _finite(best.score),
+                       "pull_base": best.pull_base.tolist(), "predicted_world": best.predicted_world.tolist()},
+            "candidates": len(self.candidates),
+            "dropped": self.dropped,
+            "competed_on_region": self.competed_on_region,
+            "subgoals_base": [a.subgoal.point.tolist() for a in self.agents],
+            "scores": [_finite(c.score) for c in self.candidates],
+        }
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+class DeRiIGP(Policy):
+    def __init__(self, models, settings: Settings, options: DeRiIGPOptions = DeRiIGPOptions(),
+                 name: str = "deri-igp-gip"):
+        if options.planner not in PLANNERS:
+            raise ValueError(f"unknown planner {options.planner!r}; valid: {', '.join(PLANNERS)}")
+        if options.grasp not in GRASP_SOURCES:
+            raise ValueError(f"unknown grasp source {options.grasp!r}; valid: {', '.join(GRASP_SOURCES)}")
+        self.name = name
+        self.models = models
+        self.config: MapConfig = models.map_config
+        self.settings = settings
+        self.options = options
+        self.rng = np.random.default_rng(options.seed)
+        self.pull_workspace: Workspace = settings.workspace.shrunk(settings.reach_margin)
+        self.last_decision: Decision | None = None
+
+    # -- the decision -----------------------------------------------------------------------------
+
+    def decide(self, obs: Observation) -> IGPAction | None:
+        self.last_decision = None
+        if obs.box_world is None:
+            return None
+        prepared = [p for p in (self._prepare(i, a, obs) for i, a in enumerate(obs.agents)) if p is not None]
+        if not prepared:
+            return None
+        self._choose_grasps(prepared)
+        prepared = [p for p in prepared if p["grasp_pixel"] is not None]
+        if not prepared:
+            return None
+        pulls = self.models.pull_points(encoding.ppn_input(
+            np.stack([p["maps"].depth for p in prepared]), np.stack([p["maps"].labels for p in prepared]),
+            np.stack([p["grasp_pixel"] for p in prepared]), np.stack([p["maps"].srpm for p in prepared])))
+        rows = []  # (prepared entry, pull point, proposed)
+        agents = []
+        for p, eta in zip(prepared, pulls):
+            points, dropped = self._pull_candidates(p["start"], eta)
+            rows += [(p, q, proposed) for q, proposed in points]
+            agents.append(AgentDecision(p["index"], p["maps"], p["subgoal"], p["probabilities"], p["grasp_pixel"],
+                                        p["grasp"], np.asarray(eta, dtype=float), dropped))
+        if not rows:
+            return None
+        maps = self.models.outcome_maps(encoding.dpn_input(
+            np.stack([p["maps"].depth for p, _, _ in rows]), np.stack([p["maps"].labels for p, _, _ in rows]),
+            np.stack([p["grasp_pixel"] for p, _, _ in rows]), np.stack([q for _, q, _ in rows]),
+            [p["maps"].window for p, _, _ in rows]))
+        candidates, on_region = self._score(rows, maps, obs)
+        chosen = int(np.argmin([c.score for c in candidates]))
+        self.last_decision = Decision(self.name, agents, candidates, maps, chosen, np.asarray(obs.box_world, float),
+                                      np.asarray(obs.target_world, float), on_region)
+        best = candidates[chosen]
+        return IGPAction(best.agent, best.grasp_base, (best.pull_base,))
+
+    def explain(self) -> dict | None:
+        return self.last_decision.summary() if self.last_decision is not None else None
+
+    # -- per agent: subgoal and maps --------------------------------------------------------------
+
+    def _prepare(self, index: int, agent: AgentObservation, obs: Observation) -> dict | None:
+        if agent.frame is None or agent.labels is None or agent.calibration is None:
+            raise ValueError("the learned policy needs every agent's frame, labels and calibration in the "
+                             "observation (app/episode.py observe() puts them there)")
+        held = self.options.grasp == "held"
+        if held and agent.tcp_base is None:
+            raise ValueError("deri-bot needs each agent's tool position (the held rope end) in the observation")
+        box_base = agent.to_base(np.asarray(obs.box_world, dtype=float))
+        target_base = agent.to_base(np.asarray(obs.target_world, dtype=float))[:2]
+        subgoal = plan(self.options.planner, SRPMWindow(box_base[:2], self.config), target_base, self.config.reach_m)
+        maps = make_maps(agent.frame, agent.labels, agent.calibration, box_base, subgoal.point, self.config)
+        maps = replace(maps, srpm=maps.srpm * subgoal.mask)
+        entry = {"index": index, "agent": agent, "maps": maps, "subgoal": subgoal, "probabilities": None,
+                 "grasp_pixel": None, "grasp": None, "start": None}
+        if held:
+            pixel = self._held_end_pixel(agent, maps)
+            if pixel is None:
+                return None
+            entry.update(grasp_pixel=pixel, start=np.asarray(agent.tcp_base, dtype=float))
+        return entry
+
+    # -- grasps -----------------------------------------------------------------------------------
+
+    def _choose_grasps(self, prepared: list[dict]) -> None:
+        if self.options.grasp == "held":
+            return
+        probabilities = None
+        if self.options.grasp == "gpn":
+            m = [p["maps"] for p in prepared]
+            probabilities = self.models.grasp_probabilities(encoding.gpn_input(
+                np.stack([x.depth for x in m]), np.stack([x.labels for x in m]), np.stack([x.reach for x in m]),
+                np.stack([x.rpm for x in m])))
+        for k, p in enumerate(prepared):
+            allowed = self._graspable(p["agent"], p["maps"])
+            if not allowed.any():
+                continue
+            weights = allowed.astype(float)
+            if probabilities is not None:
+                p["probabilities"] = probabilities[k]
+                weighted = weights * probabilities[k]
+                if weighted.sum() > 0:  # else the net gives every allowed pixel zero: fall back to uniform
+                    weights = weighted
+            flat = self.rng.choice(weights.size, p=(weights / weights.sum()).ravel())
+            rc = np.array(np.unravel_index(flat, weights.shape))
+            agent = p["agent"]
+            ground = map_pixel_to_ground(rc[None], agent.frame.intrinsics, agent.calibration, self.config.size,
+                                         labels_full=agent.labels, label=ROPE)[0]
+            grasp = np.array([ground[0], ground[1], self.settings.grasp_height])
+            if not self.settings.workspace.contains(grasp):  # snapping moved it a few cm out: bring it back
+                grasp = self.settings.workspace.project(grasp)
+            p.update(grasp_pixel=rc, grasp=grasp, start=grasp)
+
+    def _graspable(self, agent: AgentObservation, maps: AgentMaps) -> np.ndarray:
+        """r == 1 cells whose ground point the workspace admits at the grasp height."""
+        allowed = maps.reach == 1
+        ground = cell_ground_points(agent.frame.intrinsics, agent.calibration, self.config.size)
+        for r, c in zip(*np.nonzero(allowed)):
+            if not self.settings.workspace.contains([ground[r, c, 0], ground[r, c, 1], self.settings.grasp_height]):
+                allowed[r, c] = False
+        return allowed
+
+    def _held_end_pixel(self, agent: AgentObservation, maps: AgentMaps) -> np.ndarray | None:
+        """The held end drawn into s: the tool's ground point if the camera sees it, else the rope cell
+        nearest to it on the ground (the end is out of view, the rope runs on from there)."""
+        tcp = np.asarray(agent.tcp_base, dtype=float)
+        on_ground = np.array([[tcp[0], tcp[1], 0.0]])
+        rc = ground_to_map_pixel(on_ground, agent.frame.intrinsics, agent.calibration, self.config.size)[0]
+        if rc[0] >= 0:
+            return rc
+        rope = np.argwhere(maps.labels == ROPE)
+        if len(rope) == 0:
+            return None
+        ground = cell_ground_points(agent.frame.intrinsics, agent.calibration, self.config.size)[rope[:, 0], rope[:, 1]]
+        return rope[np.nanargmin(np.linalg.norm(ground[:, :2] - tcp[:2], axis=1))]
+
+    # -- pulls ------------------------------------------------------------------------------------
+
+    def _feasible_pull(self, start: np.ndarray, point: np.ndarray) -> np.ndarray:
+        """The pull point projected into the workspace, the straight pull from `start` cut where it
+        would leave it (the inner cylinder around the base is not convex)."""
+        q = self.pull_workspace.project(point)
+        if self.settings.workspace.segment_violation(start, q) is not None:
+            q = self.settings.workspace.clip_segment(start, q)
+        return q
+
+    def _pull_candidates(self, start: np.ndarray, eta: np.ndarray) -> tuple[list[tuple[np.ndarray, bool]], int]:
+        """PPN's pull point and m feasible samples around it; the count of samples dropped."""
+        eta = np.asarray(eta, dtype=float)
+        points = [(self._feasible_pull(start, eta), True)]
+        sigma = float(np.sqrt(self.options.variance_m2))
+        dropped = 0
+        for _ in range(self.options.extra_samples):
+            for _ in range(REDRAWS):
+                sample = eta + np.array([*self.rng.normal(0.0, sigma, 2), 0.0])
+                q = self._feasible_pull(start, sample)
+                if np.linalg.norm(q - start) >= MIN_PULL_M:
+                    points.append((q, False))
+                    break
+            else:
+                dropped += 1
+        return points, dropped
+
+    # -- selection --------------------------------------------------------------------------------
+
+    def _score(self, rows, maps: np.ndarray, obs: Observation) -> tuple[list[Candidate], bool]:
+        target = np.asarray(obs.target_world, dtype=float)
+        now = float(np.linalg.norm(np.asarray(obs.box_world, dtype=float) - target))
+        masks = np.stack([p["subgoal"].mask for p, _, _ in rows])
+        masked = maps * masks
+        full_rc, full_peak = peak_positions(maps)
+        region_rc, region_peak = peak_positions(masked)
+        in_region = masks.any(axis=(1, 2)) & (region_peak >= REGION_PEAK_FRACTION * full_peak) & (full_peak > 0)
+        full_world = self._to_world(rows, full_rc)
+        region_world = self._to_world(rows, region_rc)
+        d_full = np.linalg.norm(full_world - target, axis=1)
+        d_region = np.where(in_region, np.linalg.norm(region_world - target, axis=1), np.inf)
+        on_region = bool(np.any(d_region < now))
+        use_region = in_region & on_region
+        scores = np.where(d_region < now, d_region, np.inf) if on_region else d_full
+        candidates = []
+        for k, (p, q, proposed) in enumerate(rows):
+            rc, world = (region_rc[k], region_world[k]) if use_region[k] else (full_rc[k], full_world[k])
+            candidates.append(Candidate(p["index"], p["grasp"], p["grasp_pixel"], p["start"], q, proposed, rc, world,
+                                        bool(in_region[k]), float(scores[k])))
+        return candidates, on_region
+
+    def _to_world(self, rows, rc: np.ndarray) -> np.ndarray:
+        out = np.empty((len(rows), 2))
+        for k, (p, _, _) in enumerate(rows):
+            xy = p["maps"].window.to_xy(rc[k:k + 1])[0]
+            out[k] = p["agent"].to_world(np.array([xy[0], xy[1], 0.0]))[:2]
+        return out
+
+
+def peak_positions(maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each map's peak, refined to the value-weighted centroid of the 3 x 3 cells around it:
+    ((B, 2) float (row, col), (B,) peak values)."""
+    b, h, w = maps.shape
+    flat = maps.reshape(b, -1).argmax(axis=1)
+    rows, cols = np.divmod(flat, w)
+    peak = maps[np.arange(b), rows, cols]
+    offsets = np.arange(-1, 2)
+    rr = np.clip(rows[:, None, None] + offsets[None, :, None], 0, h - 1)
+    cc = np.clip(cols[:, None, None] + offsets[None, None, :], 0, w - 1)
+    patch = maps[np.arange(b)[:, None, None], rr, cc]
+    total = patch.sum(axis=(1, 2))
+    safe = np.where(total > 0, total, 1.0)
+    r = np.where(total > 0, (patch * rr).sum(axis=(1, 2)) / safe, rows)
+    c = np.where(total > 0, (patch * cc).sum(axis=(1, 2)) / safe, cols)
+    return np.column_stack([r, c]), peak
+
+
+def make_policy(name: str, settings: Settings, models_dir: Path, seed: int | None = 0) -> DeRiIGP:
+    """A learned method by name (app/policy/registry.py builds them lazily through this)."""
+    from app.policy.checkpoints import load_models  # torch loads only when a learned method is used
+
+    options = METHOD_OPTIONS.get(name)
+    if options is None:
+        raise UserError(f"unknown learned method {name!r}; valid: {', '.join(METHOD_OPTIONS)}")
+    return DeRiIGP(load_models(Path(models_dir)), settings, replace(options, seed=seed), name)
+
+
+def plot_decision(decision: Decision, path: Path) -> None:
+    """Per agent: GPN's grasp map over the camera view with the chosen grasp, and the S-RPM window with
+    the subgoal region, the subgoal, every candidate's pull point and predicted outcome (the chosen one
+    ringed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(decision.agents)
+    fig, axes = plt.subplots(n, 3, figsize=(13, 4.2 * n), squeeze=False)
+    chosen = decision.candidates[decision.chosen]
+    for row, a in zip(axes, decision.agents):
+        mine = [c for c in decision.candidates if c.agent == a.agent]
+        shown = a.grasp_probabilities if a.grasp_probabilities is not None else a.maps.reach.astype(float)
+        row[0].imshow(shown, cmap="viridis")
+        row[0].contour(a.maps.reach, levels=[0.5], colors="white", linewidths=0.6)
+        row[0].plot(a.grasp_pixel[1], a.grasp_pixel[0], "x", color="red", markersize=9)
+        row[0].set_title(f"agent {a.agent}: " + ("GPN grasp map" if a.grasp_probabilities is not None
+                                                 else "reachable rope") + " and grasp (x)")
+        row[1].imshow(a.maps.srpm, cmap="magma", vmin=0, vmax=1)
+        row[1].contour(a.subgoal.mask.astype(float), levels=[0.5], colors="cyan", linewidths=0.8)
+        box = a.maps.window.box_pixel
+        goal = a.maps.window.to_pixel(a.subgoal.point[None])[0]
+        row[1].plot(box[1], box[0], "s", color="lime", markersize=7)
+        row[1].plot(goal[1], goal[0], "*", color="white", markersize=12)
+        for c in mine:
+            pull = a.maps.window.to_pixel(c.pull_base[None, :2])[0]
+            colour = "yellow" if c.proposed else "deepskyblue"
+            row[1].plot([box[1], c.predicted_rc[1]], [box[0], c.predicted_rc[0]], "-", color=colour, lw=0.5)
+            row[1].plot(c.predicted_rc[1], c.predicted_rc[0], "o", color=colour, markersize=4)
+            row[1].plot(pull[1], pull[0], "+", color=colour, markersize=6)
+        if chosen.agent == a.agent:
+            row[1].plot(chosen.predicted_rc[1], chosen.predicted_rc[0], "o", mfc="none", mec="red", markersize=12)
+        row[1].set_xlim(-0.5, a.maps.srpm.shape[1] - 0.5)
+        row[1].set_ylim(a.maps.srpm.shape[0] - 0.5, -0.5)
+        row[1].set_title("S-RPM: region, subgoal (*), pulls (+), predictions (o)", fontsize=9)
+        k = min((k for k, c in enumerate(decision.candidates) if c.agent == a.agent),
+                key=lambda k: decision.candidates[k].score)
+        best = decision.candidates[k]
+        row[2].imshow(decision.outcome_maps[k], cmap="magma")
+        row[2].contour(a.subgoal.mask.astype(float), levels=[0.5], colors="cyan", linewidths=0.8)
+        score = f"{best.score:.2f} m" if np.isfinite(best.score) else "out of the running"
+        row[2].set_title(f"DPN outcome of this agent's best candidate ({score})", fontsize=9)
+        for ax in row:
+            ax.set_xticks([])
+            ax.set_yticks([])
+    now = float(np.linalg.norm(decision.box_world - decision.target_world))
+    fig.suptitle(f"{decision.method}: agent {chosen.agent} acts; box-target {now:.2f} m now, "
+                 f"{chosen.score:.2f} m predicted; {len(decision.candidates)} candidates, {decision.dropped} dropped")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

@@ -1,0 +1,195 @@
+"""The learned policy on a real fake-world observation, with small randomly initialised networks saved
+and loaded through the real checkpoint functions (cpu preset)."""
+
+import numpy as np
+import pytest
+import torch
+
+from app.episode import observe
+from app.errors import UserError
+from app.igp import retreat
+from app.perception.maps import MapConfig
+from app.perception.segmentation import ColourThresholds
+from app.policy.checkpoints import checkpoint_path, save_checkpoint
+from app.policy.deri_igp import METHOD_OPTIONS, DeRiIGP, make_policy, plot_decision
+from app.policy.models import NET_NAMES, build_net
+from app.policy.presets import PRESETS
+from app.policy.registry import get_method
+
+M = METHOD_OPTIONS["deri-igp-gip"].extra_samples
+
+
+@pytest.fixture(scope="module")
+def models_dir(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("models")
+    torch.manual_seed(7)
+    preset = PRESETS["cpu"]
+    for net in NET_NAMES:
+        save_checkpoint(checkpoint_path(folder, net), net, build_net(net, preset), preset,
+                        MapConfig(size=preset.map_size), dataset={"name": "random init"}, metrics={}, epoch=0)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def observation():
+    from app.rig import RigRequest, open_episode
+    from app.settings import Settings
+
+    settings = Settings()
+    rig = open_episode(RigRequest(fake=True, n_agents=2), settings, seed=3)
+    try:
+        for agent in rig.agents:
+            retreat(agent.arm, settings)
+        yield observe(rig, settings, ColourThresholds())
+    finally:
+        rig.close()
+
+
+class Recorder:
+    """Calls through to the real network and records each batch's size."""
+
+    def __init__(self, call):
+        self.call, self.batches = call, []
+
+    def __call__(self, batch):
+        self.batches.append(int(batch.shape[0]))
+        return self.call(batch)
+
+
+def spied(policy: DeRiIGP) -> dict[str, Recorder]:
+    spies = {}
+    for name in ("grasp_probabilities", "pull_points", "outcome_maps"):
+        spies[name] = Recorder(getattr(policy.models, name))
+        setattr(policy.models, name, spies[name])
+    return spies
+
+
+def test_gip_returns_a_feasible_action_on_reachable_rope(models_dir, observation, settings):
+    policy = make_policy("deri-igp-gip", settings, models_dir)
+    spies = spied(policy)
+    action = policy.decide(observation)
+    decision = policy.last_decision
+    assert action is not None and decision is not None
+    n = len(decision.agents)
+    assert n == 2  # both agents see reachable rope in this scene
+    assert spies["outcome_maps"].batches == [n * (M + 1)]  # every candidate in ONE DPN batch
+    assert spies["grasp_probabilities"].batches == [n] and spies["pull_points"].batches == [n]
+    assert len(decision.candidates) == n * (M + 1) and decision.dropped == 0
+    mine = decision.agents[[a.agent for a in decision.agents].index(action.agent)]
+    r, c = mine.grasp_pixel
+    assert mine.maps.reach[r, c] == 1
+    assert settings.workspace.contains(action.grasp)
+    rope = observation.agents[action.agent].view.rope_points_base
+    assert np.min(np.linalg.norm(rope[:, :2] - action.grasp[:2], axis=1)) < 0.03  # on the perceived rope
+    assert len(action.pull_path) == 1
+    assert settings.workspace.segment_violation(action.grasp, action.pull_path[0]) is None
+    for cand in decision.candidates:  # every candidate the DPN scored is executable
+        assert settings.workspace.segment_violation(cand.start_base, cand.pull_base) is None
+    # the chosen one is the argmin of the scores, and its score is its predicted distance to the target
+    scores = np.array([cand.score for cand in decision.candidates])
+    assert decision.chosen == int(np.argmin(scores))
+    best = decision.candidates[decision.chosen]
+    assert best.score == pytest.approx(np.linalg.norm(best.predicted_world - observation.target_world))
+    np.testing.assert_allclose(action.pull_path[0], best.pull_base)
+    assert policy.explain()["candidates"] == n * (M + 1)
+
+
+def _hand_prediction(outcome: np.ndarray) -> np.ndarray:
+    """The peak and the value-weighted centroid of its 3 x 3 neighbourhood, by loops."""
+    r0, c0 = np.unravel_index(np.argmax(outcome), outcome.shape)
+    total = rs = cs = 0.0
+    for r in range(r0 - 1, r0 + 2):
+        for c in range(c0 - 1, c0 + 2):
+            if 0 <= r < outcome.shape[0] and 0 <= c < outcome.shape[1]:
+                total += outcome[r, c]
+                rs += outcome[r, c] * r
+                cs += outcome[r, c] * c
+    return np.array([rs / total, cs / total])
+
+
+def test_lgp_picks_the_hand_computed_argmin_of_predicted_distance(models_dir, observation, settings):
+    policy = make_policy("deri-igp-lgp", settings, models_dir, seed=11)
+    action = policy.decide(observation)
+    decision = policy.last_decision
+    by_agent = {a.agent: a for a in decision.agents}
+    distances = []
+    for cand, outcome in zip(decision.candidates, decision.outcome_maps):
+        rc = _hand_prediction(outcome)  # LGP's region is the whole window: the plain peak
+        xy = by_agent[cand.agent].maps.window.to_xy(rc[None])[0]
+        world = observation.agents[cand.agent].to_world(np.array([xy[0], xy[1], 0.0]))[:2]
+        distances.append(np.linalg.norm(world - observation.target_world))
+    now = np.linalg.norm(observation.box_world - observation.target_world)
+    distances = np.array(distances)
+    # predictions nearer than now compete; when there are none, all do
+    expected = np.where(distances < now, distances, np.inf) if (distances < now).any() else distances
+    np.testing.assert_allclose([c.score for c in decision.candidates], expected, rtol=1e-6)
+    best = decision.candidates[int(np.argmin(expected))]
+    assert action.agent == best.agent
+    np.testing.assert_allclose(action.grasp, best.grasp_base)
+    np.testing.assert_allclose(action.pull_path[0], best.pull_base)
+
+
+def test_no_sampling_scores_one_candidate_per_agent(models_dir, observation, settings):
+    policy = make_policy("deri-igp-ns", settings, models_dir)
+    spies = spied(policy)
+    action = policy.decide(observation)
+    assert action is not None
+    assert spies["outcome_maps"].batches == [2]
+    assert all(c.proposed for c in policy.last_decision.candidates)
+
+
+def test_random_grasp_ignores_gpn(models_dir, observation, settings):
+    policy = make_policy("deri-igp-rg", settings, models_dir, seed=5)
+    spies = spied(policy)
+    action = policy.decide(observation)
+    assert action is not None
+    assert spies["grasp_probabilities"].batches == []
+    assert spies["outcome_maps"].batches == [2 * (M + 1)]
+    for a in policy.last_decision.agents:
+        assert a.grasp_probabilities is None and a.maps.reach[a.grasp_pixel[0], a.grasp_pixel[1]] == 1
+
+
+def test_sampling_is_seedable(models_dir, observation, settings):
+    a = make_policy("deri-igp-gip", settings, models_dir, seed=3)
+    b = make_policy("deri-igp-gip", settings, models_dir, seed=3)
+    a.decide(observation)
+    b.decide(observation)
+    pulls_a = np.array([c.pull_base for c in a.last_decision.candidates])
+    pulls_b = np.array([c.pull_base for c in b.last_decision.candidates])
+    np.testing.assert_array_equal(pulls_a, pulls_b)
+    assert len({tuple(np.round(p, 6)) for p in pulls_a}) > len(a.last_decision.agents)  # samples differ
+
+
+def test_deri_bot_pulls_the_held_end_without_gpn(models_dir, observation, settings):
+    policy = make_policy("deri-bot", settings, models_dir)
+    spies = spied(policy)
+    action = policy.decide(observation)
+    assert action is not None and action.grasp is None
+    assert spies["grasp_probabilities"].batches == []
+    assert spies["outcome_maps"].batches == [2 * (M + 1)]
+    tcp = observation.agents[action.agent].tcp_base
+    assert settings.workspace.segment_violation(tcp, action.pull_path[0]) is None
+
+
+def test_registry_builds_the_learned_methods(models_dir, settings):
+    for name in METHOD_OPTIONS:
+        policy = get_method(name).policy(settings, models_dir)
+        assert isinstance(policy, DeRiIGP) and policy.name == name
+
+
+def test_missing_checkpoint_names_the_file_and_the_train_command(tmp_path, settings):
+    with pytest.raises(UserError, match=r"gpn\.pt.*deri train"):
+        make_policy("deri-igp-gip", settings, tmp_path / "nothing-here")
+
+
+def test_unknown_method_lists_the_learned_ones(models_dir, settings):
+    with pytest.raises(UserError, match="deri-igp-gip"):
+        make_policy("deri-igp-xyz", settings, models_dir)
+
+
+def test_decision_png(models_dir, observation, settings, tmp_path):
+    policy = make_policy("deri-igp-gip", settings, models_dir)
+    policy.decide(observation)
+    path = tmp_path / "decision.png"
+    plot_decision(policy.last_decision, path)
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
