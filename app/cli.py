@@ -188,14 +188,18 @@ from app.cli_hw import hw_app, sim_controller  # noqa: E402 - ur_rtde loads only
 from app.cli_session import session_app  # noqa: E402
 from app.cli_eval import eval_command  # noqa: E402
 from app.cli_maps import maps  # noqa: E402
+from app.cli_perception import perception_eval  # noqa: E402
 from app.cli_train import train  # noqa: E402 - torch loads only inside the command
+from app.cli_datagen import datagen_app  # noqa: E402
 
 app.add_typer(hw_app, name="hw")
 app.command("sim-controller")(sim_controller)
 app.add_typer(session_app, name="session")
 app.command("eval")(eval_command)
 app.command("maps")(maps)
+app.command("perception-eval")(perception_eval)
 app.command("train")(train)
+app.add_typer(datagen_app, name="datagen")
 
 
 def _print_summary(summary: dict, policy: str) -> None:

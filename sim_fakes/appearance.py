@@ -90,8 +90,8 @@ def draw_appearance(seed: int) -> Appearance:
     mark = str(rng.choice(FLOOR_MARKS, p=[0.4, 0.4, 0.2]))
     rgb1 = _floor_colour(rng)
     # Second colour: a lighter or darker shade of the first, sometimes a clearly different tone.
-    rgb2 = _floor_colour(rng) if rng.random() < 0.3 else tuple(float(np.clip(c * rng.uniform(0.6, 1.4), 0, 1))
-                                                                for c in rgb1)
+    shade = rng.uniform(0.6, 1.4)
+    rgb2 = _floor_colour(rng) if rng.random() < 0.3 else tuple(float(min(1.0, c * shade)) for c in rgb1)
     return Appearance(
         light_diffuse=float(rng.uniform(0.25, 1.0)),
         light_direction=tuple(float(v) for v in direction),

@@ -1,7 +1,16 @@
-"""HSV colour thresholds and depth validity: each pixel labelled as the paper's maps want them.
+"""HSV colour thresholds and depth: each pixel labelled as the paper's maps want them.
 
 Labels (Section III-A): 0 other, 1 rope, 2 object, 3 position indicator (4, the grasp point, is
 drawn in by the policy). Hues use OpenCV's 0-179 scale.
+
+Colour decides what a pixel could be: hue and saturation hardly move with the light's intensity or
+in a shadow, value does, so value thresholds stay low and a minimum chroma (max - min of R, G, B)
+keeps the camera's noise on a dark floor from looking saturated. The thresholds are deliberately
+wide enough to take the half-covered pixels at an object's outline (a thin rope at 4 m is mostly
+outline). Depth then decides what colour alone cannot: with a calibration, each connected region of
+box- or indicator-coloured pixels must stand above the ground plane (a box is at least 5 cm tall),
+which rejects coloured patches of a textured floor; a rope-coloured region must lie near the ground.
+Regions without any depth (holes) keep their colour's verdict.
 """
 
 from __future__ import annotations
@@ -11,9 +20,29 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from app.errors import UserError
 from app.hardware.interfaces import Frame
+from calibration.agent_calibration import AgentCalibration
 
 OTHER, ROPE, OBJECT, INDICATOR = 0, 1, 2, 3
+
+# Heights above the ground plane (m) that a region's depth pixels must mostly clear: half the box's
+# smallest height (0.05 m, paper Section V) for the box, which also has its low side pixels; most of
+# it for the indicator on its top. The stereo noise in height at 4 m is about 1 cm per pixel.
+OBJECT_MIN_HEIGHT = 0.015
+INDICATOR_MIN_HEIGHT = 0.03
+ROPE_MAX_HEIGHT = 0.25  # a rope lies on the floor; orange things higher up are something else
+ABOVE_FRACTION = 0.5  # of a region's depth pixels
+# The D455's stereo error (Intel: sigma_z = z^2 * subpixel / (f * baseline)), taken twice over for
+# cameras noisier than the datasheet; no depth beyond its range.
+D455_BASELINE_M, D455_SUBPIXEL, D455_MAX_RANGE_M = 0.095, 0.08, 6.0
+STEREO_MARGIN = 2.0
+MIN_WINDOW_DEPTH = 5  # valid depth pixels of 25 before a window's height counts as evidence
+MIN_REGION_PIXELS = {ROPE: 3, OBJECT: 4, INDICATOR: 2}  # smaller specks are camera noise
+
+
+class NoDepthData(UserError):
+    """A frame without a single valid depth pixel: a covered, blinded or unplugged camera."""
 
 
 @dataclass(frozen=True)
@@ -21,34 +50,170 @@ class HSVRange:
     hue: tuple[int, int]
     sat_min: int
     val_min: int
+    chroma_min: int = 0  # max(R, G, B) - min(R, G, B), i.e. saturation * value / 255
 
     def mask(self, hsv: np.ndarray) -> np.ndarray:
-        h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
         lo, hi = self.hue
-        in_hue = (h >= lo) & (h <= hi) if lo <= hi else (h >= lo) | (h <= hi)  # wraps past red
-        return in_hue & (s >= self.sat_min) & (v >= self.val_min)
+        if lo <= hi:
+            m = cv2.inRange(hsv, (lo, self.sat_min, self.val_min), (hi, 255, 255))
+        else:  # wraps past red
+            m = cv2.inRange(hsv, (lo, self.sat_min, self.val_min), (179, 255, 255)) | \
+                cv2.inRange(hsv, (0, self.sat_min, self.val_min), (hi, 255, 255))
+        if self.chroma_min > 0:
+            chroma = cv2.multiply(hsv[..., 1], hsv[..., 2], scale=1.0 / 255.0)
+            m &= cv2.compare(chroma, self.chroma_min, cv2.CMP_GE)
+        return m.astype(bool)
 
 
 @dataclass(frozen=True)
 class ColourThresholds:
-    """Defaults fit the fake world's orange rope, green box, magenta indicator and blue gloves."""
+    """Defaults fit the fake world's orange rope, green box, magenta indicator and blue gloves, with the
+    colour tolerance of sim_fakes/appearance.py (hue +-6 degrees, saturation and value scaled)."""
 
-    rope: HSVRange = HSVRange((4, 18), 140, 60)
-    object: HSVRange = HSVRange((50, 80), 110, 40)
-    indicator: HSVRange = HSVRange((135, 165), 120, 50)
+    rope: HSVRange = HSVRange((2, 22), 105, 35, 40)
+    object: HSVRange = HSVRange((38, 88), 75, 25, 22)
+    indicator: HSVRange = HSVRange((128, 172), 70, 25, 22)
     hand: HSVRange = HSVRange((100, 125), 120, 50)  # a human partner's gloves; not one of the paper's labels
 
 
-def segment(frame: Frame, thresholds: ColourThresholds) -> np.ndarray:
-    """Label image (H x W, uint8) of the frame."""
+def segment(frame: Frame, thresholds: ColourThresholds, calibration: AgentCalibration | None = None) -> np.ndarray:
+    """Label image (H x W, uint8) of the frame: colour alone, or colour and depth with a calibration.
+
+    With a calibration, a frame without any valid depth raises NoDepthData.
+    """
     hsv = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2HSV)
+    masks = {ROPE: thresholds.rope.mask(hsv), OBJECT: thresholds.object.mask(hsv),
+             INDICATOR: thresholds.indicator.mask(hsv)}
+    height = None
+    if calibration is not None:
+        if not np.any(frame.depth_m > 0):
+            raise NoDepthData("the depth frame has no valid pixel: is the camera covered, blinded or unplugged?")
+        height = _HeightAboveGround(frame, calibration)
+    kept, undecided = {}, {}
+    for label in (ROPE, OBJECT, INDICATOR):
+        kept[label], undecided[label] = _check_regions(masks[label], label, height)
+    # A box or indicator region wholly in a depth hole counts only where it touches the other (or
+    # itself) that depth did confirm: colour alone would take far coloured floor beyond the range.
+    near_box = cv2.dilate((kept[OBJECT] | kept[INDICATOR]).view(np.uint8), np.ones((5, 5), np.uint8)).view(bool)
+    if height is not None:  # beyond the camera's range a hole is no surprise, and no box is there
+        near_box &= height.ground_in_range()
+    box = kept[OBJECT] | _touching(undecided[OBJECT], near_box)
+    # The indicator lies on the box's top, inside its outline: it always touches box pixels.
+    on_box = cv2.dilate(box.view(np.uint8), np.ones((5, 5), np.uint8)).view(bool)
+    indicator = _touching(kept[INDICATOR], on_box) | _touching(undecided[INDICATOR], near_box & on_box)
     labels = np.zeros(frame.rgb.shape[:2], dtype=np.uint8)
-    labels[thresholds.rope.mask(hsv)] = ROPE
-    labels[thresholds.object.mask(hsv)] = OBJECT
-    labels[thresholds.indicator.mask(hsv)] = INDICATOR
+    labels[kept[ROPE] | undecided[ROPE]] = ROPE
+    labels[box] = OBJECT
+    labels[indicator] = INDICATOR
     return labels
 
 
 def hand_mask(frame: Frame, thresholds: ColourThresholds) -> np.ndarray:
     """Pixels of a human partner's (gloved) hand."""
     return thresholds.hand.mask(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2HSV))
+
+
+class _HeightAboveGround:
+    """Height above the calibrated ground plane of any pixel with depth: linear in the depth, so one
+    multiply-add per pixel asked for (only the coloured ones are)."""
+
+    def __init__(self, frame: Frame, calibration: AgentCalibration):
+        K, T = frame.intrinsics, calibration.T_base_cam
+        n, d = calibration.ground_plane[:3], calibration.ground_plane[3]
+        self.n_cam = T[:3, :3].T @ n  # the plane's normal in camera coordinates
+        self.offset = float(n @ T[:3, 3] + d)  # the camera's height above the plane
+        self.K = K
+        self.depth = frame.depth_m
+
+    def at(self, v: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Heights at pixels (v, u); NaN where the depth is missing."""
+        z = self.depth[v, u].astype(np.float64)
+        a, b, c = self.n_cam
+        h = z * (a * (u - self.K.cx) / self.K.fx + b * (v - self.K.cy) / self.K.fy + c) + self.offset
+        h[z <= 0] = np.nan
+        return h
+
+    def sigma_at(self, v: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Height noise of single depth pixels (v, u), from the stereo error model."""
+        z = self.depth[v, u].astype(np.float64)
+        a, b, c = self.n_cam
+        per_metre = a * (u - self.K.cx) / self.K.fx + b * (v - self.K.cy) / self.K.fy + c
+        return np.abs(per_metre) * z**2 * (STEREO_MARGIN * D455_SUBPIXEL / (self.K.fx * D455_BASELINE_M))
+
+    def per_metre(self) -> np.ndarray:
+        """H x W height change per metre of depth along each pixel's ray."""
+        height, width = self.depth.shape
+        a, b, c = self.n_cam
+        u = (np.arange(width, dtype=np.float32) - self.K.cx) / self.K.fx
+        v = (np.arange(height, dtype=np.float32) - self.K.cy) / self.K.fy
+        return (a * u[None, :] + b * v[:, None] + c).astype(np.float32)
+
+    def ground_in_range(self) -> np.ndarray:
+        """H x W: pixels whose ray meets the ground within the camera's depth range."""
+        per_metre = self.per_metre()
+        return (per_metre < 0) & (self.offset < -per_metre * D455_MAX_RANGE_M)
+
+    def standing(self, within: np.ndarray, min_height: float) -> np.ndarray:
+        """H x W: where the height averaged over the valid pixels of `within` in a 5 x 5 window clears
+        both min_height and the average's own noise (a few far pixels at the range limit are no evidence)."""
+        per_metre = self.per_metre()
+        valid = ((self.depth > 0) & within).astype(np.float32)
+        h = (self.depth * per_metre + np.float32(self.offset)) * valid
+        count = cv2.boxFilter(valid, -1, (5, 5), normalize=False)
+        total = cv2.boxFilter(h, -1, (5, 5), normalize=False)
+        count = np.maximum(count, 1.0)
+        mean_depth = cv2.boxFilter(self.depth * valid, -1, (5, 5), normalize=False) / count
+        sigma_z = mean_depth**2 * (STEREO_MARGIN * D455_SUBPIXEL / (self.K.fx * D455_BASELINE_M))
+        sigma_h = np.abs(per_metre) * sigma_z / np.sqrt(count)
+        return (count >= MIN_WINDOW_DEPTH) & (total >= count * np.maximum(min_height, 3.0 * sigma_h))
+
+
+def _check_regions(mask: np.ndarray, label: int, height: _HeightAboveGround | None) -> tuple[np.ndarray, np.ndarray]:
+    """(regions confirmed, regions without any depth): the mask's connected regions big enough to be
+    more than noise, confirmed when most of their depth pixels are at a plausible height.
+
+    A box or indicator region that is mostly at ground level is floor of that colour, perhaps with the
+    box standing on it: of such a region only the pixels whose local height (smoothed over 5 x 5, to
+    beat the stereo noise) clears the minimum survive.
+    """
+    count, regions, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8)
+    big = stats[:, cv2.CC_STAT_AREA] >= MIN_REGION_PIXELS[label]
+    big[0] = False
+    if height is None:
+        return big[regions], np.zeros_like(mask)
+    v, u = np.nonzero(mask)
+    region = regions[v, u]
+    h = height.at(v, u)
+    valid = np.isfinite(h)
+    min_height = OBJECT_MIN_HEIGHT if label == OBJECT else INDICATOR_MIN_HEIGHT
+    if label == ROPE:
+        plausible = h[valid] <= ROPE_MAX_HEIGHT
+    else:  # clear of the stereo noise too: far floor specks of the box's colour are no box
+        plausible = h[valid] >= np.maximum(min_height, 2.0 * height.sigma_at(v[valid], u[valid]))
+    with_depth = np.bincount(region[valid], minlength=count)
+    good = np.bincount(region[valid], weights=plausible, minlength=count)
+    confirmed = big & (with_depth > 0) & (good >= ABOVE_FRACTION * with_depth)
+    kept = confirmed[regions]
+    floor_like = big & (with_depth > 0) & ~confirmed
+    if label != ROPE and floor_like.any():
+        inside = floor_like[regions]
+        standing = inside & height.standing(inside, min_height)
+        kept |= _big_regions(standing, MIN_REGION_PIXELS[label])
+    return kept, (big & (with_depth == 0))[regions]
+
+
+def _big_regions(mask: np.ndarray, min_pixels: int) -> np.ndarray:
+    count, regions, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8)
+    big = stats[:, cv2.CC_STAT_AREA] >= min_pixels
+    big[0] = False
+    return big[regions]
+
+
+def _touching(mask: np.ndarray, near: np.ndarray) -> np.ndarray:
+    """The connected regions of mask that overlap `near`."""
+    if not mask.any():
+        return mask
+    count, regions = cv2.connectedComponents(mask.view(np.uint8), connectivity=8)
+    touch = np.bincount(regions[near & mask], minlength=count) > 0
+    touch[0] = False
+    return touch[regions]

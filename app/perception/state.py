@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from app.hardware.interfaces import Frame
@@ -13,6 +14,9 @@ from calibration.agent_calibration import AgentCalibration
 
 MIN_ROPE_PIXELS = 30  # fewer than this and the rope counts as out of view
 MIN_BOX_PIXELS = 6
+MIN_INDICATOR_PIXELS = 2
+INDICATOR_THICKNESS_M = 0.004  # the marker disc stands this far above the box top (the fake's is 4 mm)
+TOP_FACE_WINDOW_M = 0.02  # box pixels within this of the indicator's height belong to its top face
 ROPE_STRIDE = 2  # every second rope pixel in each direction is plenty for the rope's shape
 
 
@@ -27,8 +31,8 @@ class AgentView:
 
 
 def perceive(frame: Frame, calibration: AgentCalibration, thresholds: ColourThresholds) -> AgentView:
-    labels = segment(frame, thresholds)
-    box_base, box_pixels = _box_position(frame, labels, calibration)
+    labels = segment(frame, thresholds, calibration)
+    box_base, box_pixels = box_position(frame, labels, calibration)
     v, u = np.nonzero(labels[::ROPE_STRIDE, ::ROPE_STRIDE] == ROPE)
     u, v = u * ROPE_STRIDE, v * ROPE_STRIDE
     rope = geometry.pixels_to_ground(
@@ -39,14 +43,56 @@ def perceive(frame: Frame, calibration: AgentCalibration, thresholds: ColourThre
     return AgentView(box_base, box_pixels, rope, rope_visible)
 
 
-def _box_position(frame: Frame, labels: np.ndarray, calibration: AgentCalibration):
-    """The indicator's 3-D centre from its depth pixels; the box's visible top if it is hidden."""
-    for label in (INDICATOR, OBJECT):
-        v, u = np.nonzero((labels == label) & (frame.depth_m > 0))
-        if len(u) >= MIN_BOX_PIXELS:
-            pts_cam = geometry.deproject(u.astype(float), v.astype(float), frame.depth_m[v, u], frame.intrinsics)
-            pts = geometry.transform(calibration.T_base_cam, pts_cam)
-            if label == OBJECT:  # the top face is what sits highest; its centre is above the box's
-                pts = pts[pts[:, 2] >= np.percentile(pts[:, 2], 70)]
-            return np.median(pts, axis=0), len(u)
+def box_position(frame: Frame, labels: np.ndarray, calibration: AgentCalibration):
+    """(position in the base frame, pixels used): the indicator's top centre, or the centre of the
+    box's visible top when the indicator is hidden; (None, 0) when neither is seen."""
+    indicator = _largest_region(labels == INDICATOR)
+    if indicator.sum() >= MIN_INDICATOR_PIXELS:
+        found = _indicator_position(frame, labels, indicator, calibration)
+        if found is not None:
+            return found, int(indicator.sum())
+    v, u = np.nonzero((labels == OBJECT) & (frame.depth_m > 0))
+    if len(u) >= MIN_BOX_PIXELS:
+        pts = _base_points(frame, v, u, calibration)
+        pts = pts[pts[:, 2] >= np.percentile(pts[:, 2], 70)]  # the top face is what sits highest
+        return np.median(pts, axis=0), len(u)
     return None, 0
+
+
+def _indicator_position(frame: Frame, labels: np.ndarray, indicator: np.ndarray, calibration: AgentCalibration):
+    """Where the ray through the indicator's pixel centroid meets the indicator's plane.
+
+    At 3 m the indicator is a dozen pixels whose depths scatter by about 2 cm each, so their mean
+    point is poor; its outline's centroid is good to a fraction of a pixel, and the height of its
+    plane comes from many more pixels: the indicator's own and the box top's around it.
+    """
+    v, u = np.nonzero(indicator & (frame.depth_m > 0))
+    if len(v) == 0:
+        return None
+    n, d = calibration.ground_plane[:3], calibration.ground_plane[3]
+    heights = _base_points(frame, v, u, calibration) @ n + d
+    rough = float(np.median(heights))
+    around = cv2.dilate(indicator.view(np.uint8), np.ones((9, 9), np.uint8)).view(bool)
+    rv, ru = np.nonzero(around & (labels == OBJECT) & (frame.depth_m > 0))
+    top = _base_points(frame, rv, ru, calibration) @ n + d + INDICATOR_THICKNESS_M
+    top = top[np.abs(top - rough) < TOP_FACE_WINDOW_M]  # the box top, not its sides
+    height = float(np.median(np.concatenate([heights, top])))
+    cv_, cu = np.nonzero(indicator)
+    K, T = frame.intrinsics, calibration.T_base_cam
+    ray = T[:3, :3] @ np.array([(cu.mean() - K.cx) / K.fx, (cv_.mean() - K.cy) / K.fy, 1.0])
+    along = n @ ray
+    if along >= -1e-9:  # a ray that never comes down to that plane
+        return None
+    return T[:3, 3] + ray * ((height - d - n @ T[:3, 3]) / along)
+
+
+def _base_points(frame: Frame, v: np.ndarray, u: np.ndarray, calibration: AgentCalibration) -> np.ndarray:
+    pts_cam = geometry.deproject(u.astype(float), v.astype(float), frame.depth_m[v, u], frame.intrinsics)
+    return geometry.transform(calibration.T_base_cam, pts_cam)
+
+
+def _largest_region(mask: np.ndarray) -> np.ndarray:
+    count, regions, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8)
+    if count <= 1:
+        return np.zeros_like(mask)
+    return regions == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
