@@ -37,6 +37,8 @@ ABOVE_FRACTION = 0.5  # of a region's depth pixels
 # cameras noisier than the datasheet; no depth beyond its range.
 D455_BASELINE_M, D455_SUBPIXEL, D455_MAX_RANGE_M = 0.095, 0.08, 6.0
 STEREO_MARGIN = 2.0
+SIDE_MARGIN_PX = 4
+DARK_VALUE = 60  # below this (of 255) a pixel's hue is mostly the camera's noise
 MIN_WINDOW_DEPTH = 5  # valid depth pixels of 25 before a window's height counts as evidence
 MIN_REGION_PIXELS = {ROPE: 3, OBJECT: 4, INDICATOR: 2}  # smaller specks are camera noise
 
@@ -98,6 +100,8 @@ def segment(frame: Frame, thresholds: ColourThresholds, calibration: AgentCalibr
     if height is not None:  # beyond the camera's range a hole is no surprise, and no box is there
         near_box &= height.ground_in_range()
     box = kept[OBJECT] | _touching(undecided[OBJECT], near_box)
+    if height is not None:
+        box |= _shadowed_sides(box, hsv, height, masks)
     # The indicator lies on the box's top, inside its outline: it always touches box pixels.
     on_box = cv2.dilate(box.view(np.uint8), np.ones((5, 5), np.uint8)).view(bool)
     indicator = _touching(kept[INDICATOR], on_box) | _touching(undecided[INDICATOR], near_box & on_box)
@@ -207,6 +211,26 @@ def _big_regions(mask: np.ndarray, min_pixels: int) -> np.ndarray:
     big = stats[:, cv2.CC_STAT_AREA] >= min_pixels
     big[0] = False
     return big[regions]
+
+
+def _shadowed_sides(box: np.ndarray, hsv: np.ndarray, height: "_HeightAboveGround", masks: dict) -> np.ndarray:
+    """Box faces turned from the light can be too dark for any colour (a few levels of chroma under
+    the camera's noise): next to the box found by colour, dark pixels standing above the ground are box."""
+    if not box.any():
+        return box
+    v, u = np.nonzero(box)
+    top, bottom = max(v.min() - SIDE_MARGIN_PX, 0), v.max() + SIDE_MARGIN_PX + 1
+    left, right = max(u.min() - SIDE_MARGIN_PX, 0), u.max() + SIDE_MARGIN_PX + 1
+    window = np.zeros_like(box)
+    window[top:bottom, left:right] = True
+    dark = window & (hsv[..., 2] < DARK_VALUE) & ~masks[ROPE] & ~masks[INDICATOR] & ~box
+    dv, du = np.nonzero(dark)
+    h = height.at(dv, du)
+    standing = np.zeros_like(box)
+    ok = np.isfinite(h)
+    ok[ok] = h[ok] >= np.maximum(OBJECT_MIN_HEIGHT, 2.0 * height.sigma_at(dv[ok], du[ok]))
+    standing[dv[ok], du[ok]] = True
+    return _touching(standing, cv2.dilate(box.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool))
 
 
 def _touching(mask: np.ndarray, near: np.ndarray) -> np.ndarray:
