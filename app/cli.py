@@ -191,6 +191,7 @@ from app.cli_maps import maps  # noqa: E402
 from app.cli_perception import perception_eval  # noqa: E402
 from app.cli_train import train  # noqa: E402 - torch loads only inside the command
 from app.cli_datagen import datagen_app  # noqa: E402
+from app.cli_calibrate import calibrate  # noqa: E402
 
 app.add_typer(hw_app, name="hw")
 app.command("sim-controller")(sim_controller)
@@ -200,6 +201,7 @@ app.command("maps")(maps)
 app.command("perception-eval")(perception_eval)
 app.command("train")(train)
 app.add_typer(datagen_app, name="datagen")
+app.command("calibrate")(calibrate)
 
 
 def _print_summary(summary: dict, policy: str) -> None:

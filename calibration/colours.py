@@ -1,0 +1,91 @@
+"""HSV thresholds fitted from difference masks: the empty floor, then rope, box and indicator
+placed one at a time, each frame compared with the one before it.
+
+The new item's pixels are those that changed. Their hues are taken around their circular mean
+(red wraps past 0/179), the range is that of the core (pixels near the median hue) widened by a
+margin, and saturation, value and chroma floors sit below the item's darkest few percent (its shaded
+sides), but above the floor's own saturation and chroma so that the floor never passes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from app.errors import UserError
+from app.perception.segmentation import ColourThresholds, HSVRange
+
+CHANGE_LEVEL = 40  # per-channel difference (0-255) that counts as "changed"
+MIN_PIXELS = 12  # the 5 cm indicator disc covers about 25 pixels from 3 m
+CORE_HUE = 12  # hue units either side of the median that count as the item's own colour
+HUE_MARGIN = 5
+LOW_SHARE = 0.6  # floors at this share of the core's darkest and palest few percent (shaded sides)
+ITEMS = ("rope", "object", "indicator")
+
+
+@dataclass(frozen=True)
+class FittedRange:
+    range: HSVRange
+    mask: np.ndarray  # the difference mask it was fitted to
+    n_pixels: int
+
+
+def difference_mask(before_rgb: np.ndarray, after_rgb: np.ndarray) -> np.ndarray:
+    """Pixels that changed between two frames, cleaned of single-pixel noise."""
+    diff = np.abs(after_rgb.astype(np.int16) - before_rgb.astype(np.int16)).max(axis=2)
+    mask = (diff > CHANGE_LEVEL).astype(np.uint8)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    return mask.astype(bool)
+
+
+def fit_range(after_rgb: np.ndarray, mask: np.ndarray, background_rgb: np.ndarray, name: str) -> HSVRange:
+    """An HSV range covering the masked pixels of `after_rgb` and not the background's pixels."""
+    if np.count_nonzero(mask) < MIN_PIXELS:
+        raise UserError(f"colour thresholds: the {name} changed only {np.count_nonzero(mask)} pixels; "
+                        "is it in the camera's view?")
+    hsv = cv2.cvtColor(after_rgb, cv2.COLOR_RGB2HSV)[mask].astype(np.float64)
+    angle = hsv[:, 0] * (2 * np.pi / 180)
+    mean = np.arctan2(np.sin(angle).mean(), np.cos(angle).mean()) * 180 / (2 * np.pi)
+    offset = (hsv[:, 0] - mean + 90) % 180 - 90  # hues relative to the mean, in [-90, 90)
+    # Outline pixels mix the item with what lies behind it, and their hues fall in between: the
+    # range comes from the core, the pixels near the median hue.
+    centre = np.median(offset)
+    core = np.abs(offset - centre) <= CORE_HUE
+    lo_off, hi_off = np.percentile(offset[core], [1, 99])
+    lo = int(np.floor(mean + lo_off - HUE_MARGIN)) % 180
+    hi = int(np.ceil(mean + hi_off + HUE_MARGIN)) % 180
+    sat, val = hsv[core, 1], hsv[core, 2]
+    chroma = sat * val / 255
+    background = cv2.cvtColor(background_rgb, cv2.COLOR_RGB2HSV).reshape(-1, 3).astype(np.float64)
+    floor_sat = np.percentile(background[:, 1], 99.9)
+    floor_chroma = np.percentile(background[:, 1] * background[:, 2] / 255, 99.9)
+    return HSVRange(
+        (lo, hi),
+        sat_min=int(np.clip(max(LOW_SHARE * np.percentile(sat, 2), floor_sat + 10), 0, 255)),
+        val_min=int(np.clip(LOW_SHARE * np.percentile(val, 2), 0, 255)),
+        chroma_min=int(np.clip(max(LOW_SHARE * np.percentile(chroma, 2), floor_chroma + 5), 0, 255)),
+    )
+
+
+def fit_thresholds(empty: np.ndarray, with_rope: np.ndarray, with_box: np.ndarray, with_indicator: np.ndarray,
+                   hand: HSVRange = ColourThresholds().hand) -> tuple[ColourThresholds, dict[str, np.ndarray]]:
+    """Thresholds for rope, box and indicator from four frames (RGB), and the masks they came from.
+    The glove range is not fitted (no glove is placed): it is kept as given."""
+    frames = [empty, with_rope, with_box, with_indicator]
+    masks, ranges = {}, {}
+    for name, before, after in zip(ITEMS, frames[:-1], frames[1:]):
+        masks[name] = difference_mask(before, after)
+        ranges[name] = fit_range(after, masks[name], empty, name)
+    return ColourThresholds(rope=ranges["rope"], object=ranges["object"], indicator=ranges["indicator"],
+                            hand=hand), masks
+
+
+def overlay(rgb: np.ndarray, masks: dict[str, np.ndarray]) -> np.ndarray:
+    """The frame with each mask tinted: rope red, object green, indicator blue."""
+    tints = {"rope": (255, 0, 0), "object": (0, 255, 0), "indicator": (0, 80, 255)}
+    out = rgb.astype(np.float32)
+    for name, mask in masks.items():
+        out[mask] = 0.45 * out[mask] + 0.55 * np.array(tints[name], dtype=np.float32)
+    return out.astype(np.uint8)
