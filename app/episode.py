@@ -72,7 +72,7 @@ def observe(rig: Rig, settings: Settings, thresholds: ColourThresholds, sink: Fr
         if sink is not None:
             sink(i, frame)
         view = perceive(frame, agent.calibration, thresholds)
-        labels = segment(frame, thresholds)  # the learned policy's maps need them at full resolution
+        labels = segment(frame, thresholds, agent.calibration)  # as perceive's: the learned policy's maps
         agents.append(AgentObservation(view, agent.calibration.T_world_base, settings.workspace, frame, labels,
                                        agent.calibration, agent.arm.tcp_pose()[:3, 3].copy()))
         if view.box_base is not None:

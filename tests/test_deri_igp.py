@@ -8,7 +8,7 @@ import torch
 from app.episode import observe
 from app.errors import UserError
 from app.igp import retreat
-from app.perception.maps import MapConfig
+from app.perception.maps import MapConfig, ground_to_map_pixel
 from app.perception.segmentation import ColourThresholds
 from app.policy.checkpoints import checkpoint_path, save_checkpoint
 from app.policy.deri_igp import METHOD_OPTIONS, DeRiIGP, make_policy, plot_decision
@@ -160,15 +160,32 @@ def test_sampling_is_seedable(models_dir, observation, settings):
     assert len({tuple(np.round(p, 6)) for p in pulls_a}) > len(a.last_decision.agents)  # samples differ
 
 
-def test_deri_bot_pulls_the_held_end_without_gpn(models_dir, observation, settings):
+def test_deri_bot_pulls_the_held_end_without_gpn(models_dir, settings):
+    from app.rig import RigRequest, open_episode
+
+    rig = open_episode(RigRequest(fake=True, n_agents=2, rope_attached=True), settings, seed=3)
+    try:
+        obs = observe(rig, settings, ColourThresholds())
+    finally:
+        rig.close()
     policy = make_policy("deri-bot", settings, models_dir)
     spies = spied(policy)
-    action = policy.decide(observation)
+    action = policy.decide(obs)
     assert action is not None and action.grasp is None
     assert spies["grasp_probabilities"].batches == []
     assert spies["outcome_maps"].batches == [2 * (M + 1)]
-    tcp = observation.agents[action.agent].tcp_base
-    assert settings.workspace.segment_violation(tcp, action.pull_path[0]) is None
+    tcp = obs.agents[action.agent].tcp_base
+    assert tcp[2] == pytest.approx(settings.pull_height, abs=0.01)  # holding the end at the pull height
+    for cand in policy.last_decision.candidates:
+        np.testing.assert_allclose(cand.start_base, obs.agents[cand.agent].tcp_base)
+        assert settings.workspace.segment_violation(cand.start_base, cand.pull_base) is None
+    # the held end is drawn into s at the ground cell under the tool, which the camera sees here
+    for a in policy.last_decision.agents:
+        agent = obs.agents[a.agent]
+        under = np.array([[agent.tcp_base[0], agent.tcp_base[1], 0.0]])
+        expected = ground_to_map_pixel(under, agent.frame.intrinsics, agent.calibration, 64)[0]
+        assert expected[0] >= 0
+        np.testing.assert_array_equal(a.grasp_pixel, expected)
 
 
 def test_registry_builds_the_learned_methods(models_dir, settings):

@@ -245,11 +245,14 @@ class DeRiIGP(Policy):
             p.update(grasp_pixel=rc, grasp=grasp, start=grasp)
 
     def _graspable(self, agent: AgentObservation, maps: AgentMaps) -> np.ndarray:
-        """r == 1 cells whose ground point the workspace admits at the grasp height."""
+        """r == 1 cells whose ground point the workspace admits at the grasp height and above it, where
+        the IGP primitive comes down from (the same test data generation draws its grasps with)."""
         allowed = maps.reach == 1
         ground = cell_ground_points(agent.frame.intrinsics, agent.calibration, self.config.size)
+        ws, s = self.settings.workspace, self.settings
         for r, c in zip(*np.nonzero(allowed)):
-            if not self.settings.workspace.contains([ground[r, c, 0], ground[r, c, 1], self.settings.grasp_height]):
+            grasp = np.array([ground[r, c, 0], ground[r, c, 1], s.grasp_height])
+            if not (ws.contains(grasp) and ws.contains(grasp + np.array([0.0, 0.0, s.approach_height]))):
                 allowed[r, c] = False
         return allowed
 
@@ -270,11 +273,14 @@ class DeRiIGP(Policy):
     # -- pulls ------------------------------------------------------------------------------------
 
     def _feasible_pull(self, start: np.ndarray, point: np.ndarray) -> np.ndarray:
-        """The pull point projected into the workspace, the straight pull from `start` cut where it
-        would leave it (the inner cylinder around the base is not convex)."""
+        """The pull point projected into the workspace less the policies' reach margin (where data
+        generation drew its pulls), the straight pull from `start` cut where it would leave it (the
+        inner cylinder around the base is not convex). A start outside the margin (a grasp at the edge
+        of the reach map) is cut against the full workspace instead."""
         q = self.pull_workspace.project(point)
-        if self.settings.workspace.segment_violation(start, q) is not None:
-            q = self.settings.workspace.clip_segment(start, q)
+        ws = self.pull_workspace if self.pull_workspace.contains(start) else self.settings.workspace
+        if ws.segment_violation(start, q) is not None:
+            q = ws.clip_segment(start, q)
         return q
 
     def _pull_candidates(self, start: np.ndarray, eta: np.ndarray) -> tuple[list[tuple[np.ndarray, bool]], int]:

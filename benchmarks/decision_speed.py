@@ -1,0 +1,136 @@
+"""Benchmark: one full DeRi-IGP decision for two agents at the cpu preset (goal: <= 150 ms median).
+
+A decision here is what happens between the cameras' frames and the action: perception of both
+frames (observe(): perceive + the full-resolution labels), then the policy (subgoal, maps, GPN for both
+agents, PPN for both, m = 10 samples each and 22 DPN evaluations in one batch, selection). Rendering
+the fake cameras is not part of it: the frames are read once and replayed. Weights do not change the
+cost, so without shipped models (models/cpu) randomly initialised cpu-preset ones are used.
+Run: `.venv/bin/python benchmarks/decision_speed.py [--repeats N] [--models DIR] [--method NAME]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.table import Table  # noqa: E402
+
+from app.episode import observe  # noqa: E402
+from app.igp import retreat  # noqa: E402
+from app.perception.maps import MapConfig  # noqa: E402
+from app.perception.segmentation import ColourThresholds  # noqa: E402
+from app.policy.checkpoints import checkpoint_path, save_checkpoint  # noqa: E402
+from app.policy.deri_igp import make_policy  # noqa: E402
+from app.policy.models import NET_NAMES, build_net  # noqa: E402
+from app.policy.presets import PRESETS  # noqa: E402
+from app.rig import RigRequest, open_episode  # noqa: E402
+from app.settings import Settings  # noqa: E402
+
+
+class FrameReplay:
+    """Gives back one recorded frame, so the benchmark times perception, not rendering."""
+
+    def __init__(self, frame):
+        self.frame = frame
+
+    def read(self):
+        return self.frame
+
+
+class Timed:
+    def __init__(self, call):
+        self.call, self.seconds = call, 0.0
+
+    def __call__(self, batch):
+        t = time.perf_counter()
+        out = self.call(batch)
+        self.seconds += time.perf_counter() - t
+        return out
+
+
+def random_models(folder: Path) -> Path:
+    torch.manual_seed(0)
+    preset = PRESETS["cpu"]
+    for net in NET_NAMES:
+        save_checkpoint(checkpoint_path(folder, net), net, build_net(net, preset), preset,
+                        MapConfig(size=preset.map_size), dataset={"name": "random init"}, metrics={}, epoch=0)
+    return folder
+
+
+def measure(rig, settings, policy, repeats: int) -> dict[str, list[float]]:
+    thresholds = ColourThresholds()
+    nets = {name: Timed(getattr(policy.models, name)) for name in ("grasp_probabilities", "pull_points", "outcome_maps")}
+    for name, timed in nets.items():
+        setattr(policy.models, name, timed)
+    out = {k: [] for k in ("total", "perception", "policy", "gpn", "ppn", "dpn", "rest")}
+    for i in range(repeats + 3):  # 3 warm-up decisions
+        for timed in nets.values():
+            timed.seconds = 0.0
+        t0 = time.perf_counter()
+        obs = observe(rig, settings, thresholds)
+        t1 = time.perf_counter()
+        action = policy.decide(obs)
+        t2 = time.perf_counter()
+        if action is None or len(policy.last_decision.candidates) != 22:
+            raise SystemExit("the benchmark scene must give both agents a full set of candidates")
+        if i < 3:
+            continue
+        gpn, ppn, dpn = (nets[n].seconds for n in ("grasp_probabilities", "pull_points", "outcome_maps"))
+        for key, value in (("total", t2 - t0), ("perception", t1 - t0), ("policy", t2 - t1), ("gpn", gpn),
+                           ("ppn", ppn), ("dpn", dpn), ("rest", t2 - t1 - gpn - ppn - dpn)):
+            out[key].append(1000 * value)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--models", type=Path, default=Path("models/cpu"))
+    parser.add_argument("--method", default="deri-igp-gip")
+    args = parser.parse_args()
+    settings = Settings()
+    console = Console()
+    with tempfile.TemporaryDirectory() as tmp:
+        models = args.models if (args.models / "gpn.pt").is_file() else random_models(Path(tmp))
+        console.print(f"models: {models}" + (" (random cpu-preset weights)" if models != args.models else ""))
+        rig = open_episode(RigRequest(fake=True, n_agents=2), settings, seed=3)
+        cameras = [agent.camera for agent in rig.agents]
+        try:
+            for agent in rig.agents:
+                retreat(agent.arm, settings)
+            for agent in rig.agents:
+                agent.camera = FrameReplay(agent.camera.read())
+            table = Table(title=f"one {args.method} decision, two agents, 22 DPN candidates (ms)")
+            for column in ("torch threads", "median total", "p90 total", "perception", "policy", "GPN", "PPN",
+                           "DPN", "maps, subgoal, sampling, selection"):
+                table.add_column(column, justify="right")
+            default_threads = torch.get_num_threads()
+            for threads in sorted({default_threads, 1}, reverse=True):
+                torch.set_num_threads(threads)
+                policy = make_policy(args.method, settings, models)
+                t = measure(rig, settings, policy, args.repeats)
+                med = {k: statistics.median(v) for k, v in t.items()}
+                table.add_row(str(threads), f"{med['total']:.1f}", f"{np.percentile(t['total'], 90):.1f}",
+                              *(f"{med[k]:.1f}" for k in ("perception", "policy", "gpn", "ppn", "dpn", "rest")))
+                console.print(f"decision_ms_median threads={threads}: {med['total']:.1f}")
+            torch.set_num_threads(default_threads)
+        finally:
+            for agent, camera in zip(rig.agents, cameras):
+                agent.camera = camera
+            rig.close()
+    console.print(table)
+    console.print(f"goal: <= 150 ms median; {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} "
+                  "(other work on the machine slows every figure)")
+
+
+if __name__ == "__main__":
+    main()
