@@ -94,6 +94,18 @@ def run(
     execute_run(params, out, session, survey)
 
 
+def _log_hardware_to(path: Path) -> None:
+    """The adapters' log (retries, faults, stops) goes into the run's folder, kept with its events,
+    instead of onto the terminal, where an error is one line."""
+    import logging
+
+    handler = logging.FileHandler(path, encoding="utf-8")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    hardware = logging.getLogger("app.hardware")
+    hardware.setLevel(logging.INFO)
+    hardware.addHandler(handler)
+
+
 def _operator_confirms(question: str) -> bool:
     """Ask on the terminal and read one line from stdin: only an explicit y or yes confirms; the end
     of input (nobody there, a non-interactive run) declines."""
@@ -142,6 +154,8 @@ def execute_run(params: dict, out: Path, session_folder: Path | None, survey: bo
         _start_session_run(session, params, settings)
         out = session.folder
     out = _prepare_out(out)
+    if not fake:
+        _log_hardware_to(out / "hardware.log")
     seeds = seeds if seeds is not None else list(range(params["seed"], params["seed"] + params["episodes"]))
     chosen = method.policy(settings)
     request = replace(request, rope_attached=method.rope_attached)

@@ -42,11 +42,13 @@ def build_fake_rig(request: RigRequest, seed: int, settings, appearance: Appeara
 def build_world_following_rig(request: RigRequest, seed: int, settings) -> Rig:
     """The UR5e adapter and the Robotiq client against the controllers at the agents' hosts; the world
     follows each arm (WorldFollower), its ropes decide the grasps (WorldGripper), its cameras look."""
-    from app.hardware.ur5e import open_ur5e_agent
+    from app.hardware.ur5e import open_ur5e_agent, probe_controller
     from sim_fakes.world_follower import FollowingClock, WorldFollower, WorldGripper
 
     if request.human is not None:
         raise ValueError("the simulated human partner needs the fake arms (--fake)")
+    for spec in request.agents:  # a wrong host is said before the world is built
+        probe_controller(spec.host)
 
     def ur5e(world: SimWorld, i: int, guard: MotionGuard) -> tuple[Arm, Gripper]:
         arm, robotiq = open_ur5e_agent(request.agents[i].host, guard)

@@ -1,0 +1,213 @@
+"""`deri run --robot ur5e` end to end: the real ur-rtde client and the Robotiq client against the loopback
+controller emulator (a child process on a free loopback address), the MuJoCo world following the arm
+and the simulated camera looking at it (--camera fake); faults injected mid-step; the rig config file.
+
+Each run is a `deri` subprocess, as a user starts it; the test watches the emulated arm's state to
+inject a fault at the right moment.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.errors import UserError
+from app.rig_config import load_calibration, load_rig_config
+from sim_fakes.ur_controller_process import EmulatorProcess
+
+DERI = [sys.executable, "-c", "from app.cli import main; main()"]
+UNREACHABLE = "127.0.0.247"  # nothing listens here (other test files use 127.0.0.250-252)
+
+
+def start_deri(*args, stdin_text: str | None = None) -> subprocess.Popen:
+    env = dict(os.environ, MUJOCO_GL="egl", PYTHONUNBUFFERED="1")
+    read_end, write_end = os.pipe()
+    os.write(write_end, (stdin_text or "").encode())
+    os.close(write_end)  # after the given answers, the end of input: nobody at the terminal
+    try:
+        return subprocess.Popen(DERI + [str(a) for a in args], stdin=read_end, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=env)
+    finally:
+        os.close(read_end)
+
+
+def finish(proc: subprocess.Popen, timeout: float = 120) -> tuple[int, str, str]:
+    out, err = proc.communicate(timeout=timeout)
+    return proc.returncode, out, err
+
+
+def error_lines(err: str) -> list[str]:
+    return [line for line in err.splitlines() if line.strip()]
+
+
+def events(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+
+
+def wait_for(robot: EmulatorProcess, condition, proc: subprocess.Popen, timeout: float = 60) -> dict:
+    """Poll the emulated arm until condition(state) holds; fails if deri exits first."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        state = robot.state()
+        if condition(state):
+            return state
+        if proc.poll() is not None:
+            pytest.fail(f"deri ended before the moment to inject the fault: {proc.stderr.read()}")
+        time.sleep(0.01)
+    pytest.fail("the moment to inject the fault never came")
+
+
+def pulling(state: dict) -> bool:
+    """Fingers closed on the rope (stopped short of fully closed) and the arm moving: a pull."""
+    return state["moving"] and state["gripper_position"] is not None and 100 < state["gripper_position"] < 250
+
+
+def rig_toml(tmp_path: Path, body: str) -> Path:
+    path = tmp_path / "rig.toml"
+    path.write_text(body)
+    return path
+
+
+@pytest.fixture
+def robot():
+    with EmulatorProcess(robotiq=True) as emu:  # a free loopback address, UR's 5 s unlock delay
+        yield emu
+
+
+def test_an_episode_with_the_real_clients_on_the_emulator_under_the_simulated_camera(robot, tmp_path):
+    proc = start_deri("run", "--robot", "ur5e", "--host", robot.host, "--camera", "fake", "--seed", 5,
+                      "--out", tmp_path)
+    code, out, err = finish(proc)
+    assert code == 0, err
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    [episode] = summary["episodes"]
+    assert episode["seed"] == 5 and episode["steps"] >= 1
+    steps = [e for e in events(tmp_path) if e["type"] == "step"]
+    assert len(steps) == episode["steps"]
+    assert any(s["grasped"] for s in steps), "the world never saw a rope between the fingers"
+    moved = [np.linalg.norm(np.subtract(s["box_after"], s["box_before"])) for s in steps if s["grasped"]]
+    assert max(moved) > 0.05  # the pulls, made by the emulated arm, moved the simulated box
+    state = robot.state()
+    assert state["last_move"] is not None and not state["moving"]
+    assert state["commands"][-1] == 255  # the control script was stopped when the rig closed
+    assert state["gripper_position"] == 0  # and the gripper left open
+
+
+def test_a_protective_stop_mid_pull_is_logged_and_the_step_retried_after_the_operators_yes(robot, tmp_path):
+    config = rig_toml(tmp_path, f'robot = "ur5e"\ncamera = "fake"\n[settings]\nmax_steps = 1\n'
+                                f'[[agents]]\nhost = "{robot.host}"\n')
+    proc = start_deri("run", "--config", config, "--seed", 5, "--out", tmp_path / "run", stdin_text="y\n")
+    wait_for(robot, pulling, proc)
+    robot.protective_stop()
+    code, out, err = finish(proc)
+    assert code == 0, err
+    log = events(tmp_path / "run")
+    kinds = [e["type"] for e in log]
+    assert kinds.index("protective_stop") < kinds.index("protective_stop_cleared") < kinds.index("step")
+    stop, cleared = log[kinds.index("protective_stop")], log[kinds.index("protective_stop_cleared")]
+    assert "protective stop" in stop["message"]
+    assert cleared["time"] - stop["time"] >= 5.0  # UR's rule: never unlocked sooner than 5 s after
+    [step] = [e for e in log if e["type"] == "step"]
+    assert step["step"] == 1 and step["protective_stops"] == 1
+    assert "unlock protective stop" in robot.state()["dashboard_log"]
+    assert "Unlock the protective stop" in out  # the operator was asked
+
+
+def test_without_an_operators_yes_a_protective_stop_is_never_unlocked_and_the_run_ends(robot, tmp_path):
+    proc = start_deri("run", "--robot", "ur5e", "--host", robot.host, "--camera", "fake", "--seed", 5,
+                      "--out", tmp_path)  # stdin closed: nobody there to confirm
+    wait_for(robot, lambda s: s["moving"], proc)
+    robot.protective_stop()
+    code, out, err = finish(proc)
+    assert code != 0
+    [line] = error_lines(err)
+    assert "protective stop" in line and "not cleared" in line
+    kinds = [e["type"] for e in events(tmp_path)]
+    assert "protective_stop" in kinds and "protective_stop_kept" in kinds
+    assert "unlock protective stop" not in robot.state()["dashboard_log"]
+
+
+def test_an_emergency_stop_ends_the_run_with_one_line_and_keeps_the_log(robot, tmp_path):
+    proc = start_deri("run", "--robot", "ur5e", "--host", robot.host, "--camera", "fake", "--seed", 5,
+                      "--out", tmp_path)
+    wait_for(robot, pulling, proc)
+    robot.emergency_stop()
+    code, out, err = finish(proc)
+    assert code != 0
+    [line] = error_lines(err)
+    assert line.startswith("deri: error:") and "emergency stop" in line and robot.host in line
+    [fault] = [e for e in events(tmp_path) if e["type"] == "arm_fault"]
+    assert fault["error"] == "EmergencyStop" and fault["step"] == 1
+    assert not robot.state()["moving"]
+
+
+@pytest.mark.parametrize("body, key", [
+    ('robot = "ur5e"\n[[agents]]\nhots = "127.0.0.2"\n', "agents[0].hots"),
+    ('robot = "ur5e"\n[settings]\nmax_sped = 0.2\n[[agents]]\nhost = "127.0.0.2"\n', "settings.max_sped"),
+    ('robot = "ur5e"\n[settings.workspace]\nbox_max = [0.8, 0.8]\n[[agents]]\nhost = "127.0.0.2"\n',
+     "settings.workspace.box_max"),
+    ('robot = "ur5e"\n[[agents]]\nhost = "127.0.0.2"\n[agents.limits]\nmax_speed = "fast"\n',
+     "agents[0].limits.max_speed"),
+    ('camera = "d435"\n[[agents]]\nhost = "127.0.0.2"\n', "camera"),
+    ('robot = "ur5e"\n[[agents]]\nhost = "127.0.0.2"\n[[agents]]\nhost = "127.0.0.2"\n', "agents[1].host"),
+    ('robot = "ur5e"\nhost 127.0.0.2\n', "line 2"),  # not TOML: tomllib's line and column
+])
+def test_a_bad_rig_config_names_the_file_and_the_key(tmp_path, body, key):
+    path = rig_toml(tmp_path, body)
+    with pytest.raises(UserError) as caught:
+        load_rig_config(path)
+    message = str(caught.value)
+    assert str(path) in message and key in message and "\n" not in message
+
+
+def test_a_bad_rig_config_key_on_the_command_line_is_one_line(tmp_path):
+    path = rig_toml(tmp_path, 'robot = "ur5e"\ncamera = "fake"\n[[agents]]\nhost = "127.0.0.2"\nserial = "1"\n')
+    code, out, err = finish(start_deri("run", "--config", path, "--out", tmp_path / "run"))
+    assert code == 1
+    [line] = error_lines(err)
+    assert "agents[0].serial" in line and "rig.toml" in line and "camera_serial" in line
+
+
+def test_the_example_rig_config_loads_with_its_limits():
+    config = load_rig_config(Path(__file__).parents[1] / "configs" / "rig.example.toml")
+    assert config.robot == "ur5e" and len(config.agents) == 2
+    assert config.agents[0].max_speed is not None and config.agents[0].workspace is not None
+    assert config.agents[0].calibration.endswith(".json") and config.target_xy is not None
+
+
+def test_an_unreachable_host_is_one_line_naming_it():
+    code, out, err = finish(start_deri("run", "--robot", "ur5e", "--host", UNREACHABLE, "--camera", "fake"),
+                            timeout=30)
+    assert code == 1
+    [line] = error_lines(err)
+    assert UNREACHABLE in line and "Traceback" not in err
+
+
+def test_a_camera_serial_not_connected_is_one_line_saying_what_is(tmp_path):
+    calibration = tmp_path / "left.json"
+    calibration.write_text(json.dumps({"T_base_cam": np.eye(4).tolist(), "T_world_base": np.eye(4).tolist()}))
+    path = rig_toml(tmp_path, f'robot = "ur5e"\ncamera = "d455"\ntarget_xy = [0.5, 0.0]\n[[agents]]\n'
+                              f'host = "{UNREACHABLE}"\ncamera_serial = "000000000001"\ncalibration = "left.json"\n')
+    code, out, err = finish(start_deri("run", "--config", path, "--out", tmp_path / "run"), timeout=30)
+    assert code == 1
+    [line] = error_lines(err)
+    assert "000000000001" in line and "connected" in line  # the cameras present (none, on this machine)
+
+
+def test_a_calibration_file_must_hold_rigid_transforms(tmp_path):
+    good = tmp_path / "good.json"
+    T = np.eye(4)
+    T[:3, 3] = [0.1, 0.2, 1.0]
+    good.write_text(json.dumps({"T_base_cam": T.tolist(), "T_world_base": np.eye(4).tolist(),
+                                "ground_plane": [0, 0, 2, 0]}))
+    calibration = load_calibration(good)
+    assert np.allclose(calibration.T_base_cam, T) and np.allclose(calibration.ground_plane, [0, 0, 1, 0])
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"T_base_cam": (2 * np.eye(4)).tolist(), "T_world_base": np.eye(4).tolist()}))
+    with pytest.raises(UserError, match="T_base_cam is not a rigid transform"):
+        load_calibration(bad)
