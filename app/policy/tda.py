@@ -17,6 +17,8 @@ own rope, so they run only in the fake world.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from app.perception.state import AgentView
@@ -103,7 +105,7 @@ def true_observation(obs: Observation, truth) -> Observation:
         rope_base = (T_base_world[:3, :3] @ rope.T).T + T_base_world[:3, 3]
         box_base = T_base_world[:3, :3] @ box + T_base_world[:3, 3]
         view = AgentView(box_base, agent.view.box_pixels, rope_base, len(rope_base) > 0)
-        agents.append(AgentObservation(view, agent.T_world_base, agent.workspace))
+        agents.append(replace(agent, view=view))
     return Observation(agents, box[:2].copy(), obs.target_world)
 
 
