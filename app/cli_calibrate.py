@@ -104,6 +104,6 @@ def summarise(path: Path) -> None:
     table.add_row("base in world", f"({w[0]:.3f}, {w[1]:.3f}, {w[2]:.3f}) m, yaw "
                   f"{np.degrees(np.arctan2(calibration.T_world_base[1, 0], calibration.T_world_base[0, 0])):.1f} deg")
     table.add_row("colours", f"rope hue {t.rope.hue}, object {t.object.hue}, indicator {t.indicator.hue}")
-    table.add_row("workspace", f"box {tuple(round(v, 3) for v in ws.box_min)} to {tuple(round(v, 3) for v in ws.box_max)}"
+    table.add_row("workspace", f"box ({', '.join(f'{v:g}' for v in ws.box_min)}) to ({', '.join(f'{v:g}' for v in ws.box_max)}) m"
                   f", reach {ws.reach:.3f} m, margin {extras['reach_margin']:g} m")
     console.print(table)

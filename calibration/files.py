@@ -8,6 +8,7 @@ one in a UserError: a file that loads is one perception can trust.
 from __future__ import annotations
 
 import json
+import re
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -68,7 +69,10 @@ def write_record(path: Path, record: dict[str, Any]) -> None:
     record = dict(record, updated=_now())
     path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(record, indent=2) + "\n")
+    # One line per list of numbers (a matrix row, a vector): readable, and diffs show what changed.
+    text = re.sub(r"\[\s+([^\[\]{}\"]*?)\s+\]", lambda m: "[" + ", ".join(v.strip() for v in m.group(1).split(",")) + "]",
+                  json.dumps(record, indent=2))
+    tmp.write_text(text + "\n")
     tmp.replace(path)  # never a half-written calibration file
 
 

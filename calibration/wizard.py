@@ -28,6 +28,7 @@ from calibration.devices import CalibrationDevices
 from calibration.ground import fit_ground, plane_tilt_deg
 from calibration.handeye import MAX_RESIDUAL_DEG, MAX_RESIDUAL_MM, choose_poses, solve_hand_eye
 from calibration.reach import check_reach
+from calibration.world_frame import base_in_world
 
 STEPS = ("camera", "handeye", "ground", "colours", "reach", "world")
 WARMUP_FRAMES = 15  # auto exposure settles within half a second at 30 fps
@@ -49,6 +50,15 @@ class WizardIO:
         if self.yes:
             self.console.print(f"{text} [dim](--yes)[/]", highlight=False)
             return True
+        import typer
+
+        return typer.confirm(text, default=default)
+
+    def choose(self, text: str, default: bool) -> bool:
+        """A yes/no choice (not a confirmation): --yes takes its default."""
+        if self.yes:
+            self.console.print(f"{text} [dim](--yes: {'yes' if default else 'no'})[/]", highlight=False)
+            return default
         import typer
 
         return typer.confirm(text, default=default)
@@ -162,7 +172,7 @@ class Wizard:
                           f"all inside the workspace box and reach, at {CALIBRATION_SPEED} m/s.")
             if not self.io.confirm(f"{agent.name}: move the arm through {len(poses)} poses?"):
                 raise UserError("calibration stopped: the arm was not allowed to move")
-            tcp, boards, previews = [], [], []
+            tcp, boards, best = [], [], None
             with _progress(self.io.console) as bar:
                 task = bar.add_task(f"{agent.name} poses", total=len(poses))
                 for k, T in enumerate(poses):
@@ -179,11 +189,11 @@ class Wizard:
                     else:
                         tcp.append(agent.arm.tcp_pose())
                         boards.append(seen)
-                        if len(previews) < 1:
-                            previews.append(draw_detection(frame, seen))
+                        if best is None or seen.n_corners > best[1].n_corners:
+                            best = (frame, seen)
                     bar.advance(task)
             result = solve_hand_eye(tcp, boards, frame.intrinsics.matrix())
-            preview = self._png(f"{agent.name}_handeye.png", previews[0]) if previews else None
+            preview = self._png(f"{agent.name}_handeye.png", draw_detection(*best))
             table = Table(title=f"{agent.name}: camera to base, {result.n_poses} of {len(poses)} poses")
             for col in ("pose", "corners", "mm", "deg"):
                 table.add_column(col, justify="right")
@@ -289,7 +299,10 @@ class Wizard:
             body += f"\nfirst unreachable points: {report.unreachable[:3]}"
             self.io.panel("reach and workspace", body)
             suggested = np.floor((worst - 0.005) * 100) / 100
-            if self.io.confirm(f"use a reach of {suggested:.2f} m (every sampled point within it is reachable)?"):
+            # The arm refuses those poses anyway (no joint solution), so keeping the reach is safe; a
+            # smaller one would also shrink the floor the reachability map offers.
+            if self.io.choose(f"use a reach of {suggested:.2f} m instead (every sampled point within it is "
+                              "reachable, but the floor reach shrinks too)?", default=False):
                 ws = replace(ws, reach=float(suggested))
                 report = check_reach(ws, s.reach_margin, s.grasp_height, self.devices.T_flange_tcp)
                 self.io.say(f"with reach {ws.reach:.2f} m: {len(report.unreachable)} of {report.n_checked} "
@@ -313,27 +326,29 @@ class Wizard:
             return [{"T_world_base": files.matrix_to_json(np.eye(4)),
                      "world": {"method": "single agent: the base frame is the world frame"}}]
         T_base_cams = [self._T_base_cam(i, "world") for i in range(len(agents))]
+        planes = []
+        for i, agent in enumerate(agents):
+            if self.records[i].get("ground_plane") is None:
+                raise UserError(f"{agent.name}: the world step needs the ground plane first: run --steps ground")
+            planes.append(np.array(self.records[i]["ground_plane"], dtype=float))
         self._clear_views()
         self.devices.stage.arrange(frozenset({"floor_board"}), "shared world frame")
-        # The world frame: the floor mat's first corner, x along its long side, z up (the board's z
-        # points into the board, so the world is the board turned over about its x axis).
-        board_to_world = np.diag([1.0, -1.0, -1.0, 1.0])
         parts, lines = [], []
         for i, agent in enumerate(agents):
             frame = self._fresh_frame(i)
             seen = find_board(FLOOR_BOARD, frame, upscale=FLOOR_UPSCALE)
             if seen is None:
                 raise UserError(f"{agent.name}: the floor mat is not in the camera's view; every camera must see it")
-            T_world_base = board_to_world @ np.linalg.inv(seen.T_cam_board) @ np.linalg.inv(T_base_cams[i])
+            T_world_base, rms_mm = base_in_world(seen, frame.intrinsics.matrix(), T_base_cams[i], planes[i])
             path = self._png(f"{agent.name}_world.png", draw_detection(frame, seen))
-            tilt = float(np.degrees(np.arccos(np.clip(T_world_base[2, 2], -1.0, 1.0))))  # base z vs world z
             p = T_world_base[:3, 3]
-            lines.append(f"{agent.name}: base at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m, its z axis {tilt:.2f} deg "
-                         f"from the world's, {seen.n_corners} corners, {seen.reprojection_px:.2f} px\n  preview: {path}")
+            yaw = np.degrees(np.arctan2(T_world_base[1, 0], T_world_base[0, 0]))
+            lines.append(f"{agent.name}: base at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m, yaw {yaw:.2f} deg, "
+                         f"{seen.n_corners} corners fitted to {rms_mm:.1f} mm RMS\n  preview: {path}")
             parts.append({"T_world_base": files.matrix_to_json(T_world_base),
-                          "world": {"method": "floor ChArUco mat seen by every camera", "n_corners": seen.n_corners,
-                                    "reprojection_px": seen.reprojection_px, "base_height_mm": 1000 * float(p[2]),
-                                    "tilt_deg": tilt, "board": _board_json(FLOOR_BOARD)}})
+                          "world": {"method": "floor ChArUco mat seen by every camera, corners cut with the "
+                                              "ground plane", "n_corners": seen.n_corners, "rms_mm": rms_mm,
+                                    "board": _board_json(FLOOR_BOARD)}})
         self.io.panel("shared world frame", "\n".join(lines))
         return parts
 
