@@ -54,7 +54,8 @@ class HSVRange:
     val_min: int
     chroma_min: int = 0  # max(R, G, B) - min(R, G, B), i.e. saturation * value / 255
 
-    def mask(self, hsv: np.ndarray) -> np.ndarray:
+    def mask(self, hsv: np.ndarray, chroma: np.ndarray | None = None) -> np.ndarray:
+        """chroma: the frame's chroma image, when the caller has it already."""
         lo, hi = self.hue
         if lo <= hi:
             m = cv2.inRange(hsv, (lo, self.sat_min, self.val_min), (hi, 255, 255))
@@ -62,8 +63,7 @@ class HSVRange:
             m = cv2.inRange(hsv, (lo, self.sat_min, self.val_min), (179, 255, 255)) | \
                 cv2.inRange(hsv, (0, self.sat_min, self.val_min), (hi, 255, 255))
         if self.chroma_min > 0:
-            chroma = cv2.multiply(hsv[..., 1], hsv[..., 2], scale=1.0 / 255.0)
-            m &= cv2.compare(chroma, self.chroma_min, cv2.CMP_GE)
+            m &= cv2.compare(_chroma(hsv) if chroma is None else chroma, self.chroma_min, cv2.CMP_GE)
         return m.astype(bool)
 
 
@@ -84,11 +84,12 @@ def segment(frame: Frame, thresholds: ColourThresholds, calibration: AgentCalibr
     With a calibration, a frame without any valid depth raises NoDepthData.
     """
     hsv = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2HSV)
-    masks = {ROPE: thresholds.rope.mask(hsv), OBJECT: thresholds.object.mask(hsv),
-             INDICATOR: thresholds.indicator.mask(hsv)}
+    chroma = _chroma(hsv)
+    masks = {ROPE: thresholds.rope.mask(hsv, chroma), OBJECT: thresholds.object.mask(hsv, chroma),
+             INDICATOR: thresholds.indicator.mask(hsv, chroma)}
     height = None
     if calibration is not None:
-        if not np.any(frame.depth_m > 0):
+        if cv2.countNonZero(cv2.compare(frame.depth_m, 0.0, cv2.CMP_GT)) == 0:
             raise NoDepthData("the depth frame has no valid pixel: is the camera covered, blinded or unplugged?")
         height = _HeightAboveGround(frame, calibration)
     kept, undecided = {}, {}
@@ -98,7 +99,8 @@ def segment(frame: Frame, thresholds: ColourThresholds, calibration: AgentCalibr
     # itself) that depth did confirm: colour alone would take far coloured floor beyond the range.
     near_box = cv2.dilate((kept[OBJECT] | kept[INDICATOR]).view(np.uint8), np.ones((5, 5), np.uint8)).view(bool)
     if height is not None:  # beyond the camera's range a hole is no surprise, and no box is there
-        near_box &= height.ground_in_range()
+        for label in (OBJECT, INDICATOR):
+            undecided[label] = height.within_range(undecided[label])
     box = kept[OBJECT] | _touching(undecided[OBJECT], near_box)
     if height is not None:
         box |= _shadowed_sides(box, hsv, height, masks)
@@ -110,6 +112,12 @@ def segment(frame: Frame, thresholds: ColourThresholds, calibration: AgentCalibr
     labels[box] = OBJECT
     labels[indicator] = INDICATOR
     return labels
+
+
+def _chroma(hsv: np.ndarray) -> np.ndarray:
+    """max(R, G, B) - min(R, G, B) of every pixel, from its saturation and value."""
+    s, v = cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2)
+    return cv2.multiply(s, v, scale=1.0 / 255.0)
 
 
 def hand_mask(frame: Frame, thresholds: ColourThresholds) -> np.ndarray:
@@ -152,10 +160,15 @@ class _HeightAboveGround:
         v = (np.arange(height, dtype=np.float32) - self.K.cy) / self.K.fy
         return (a * u[None, :] + b * v[:, None] + c).astype(np.float32)
 
-    def ground_in_range(self) -> np.ndarray:
-        """H x W: pixels whose ray meets the ground within the camera's depth range."""
-        per_metre = self.per_metre()
-        return (per_metre < 0) & (self.offset < -per_metre * D455_MAX_RANGE_M)
+    def within_range(self, mask: np.ndarray) -> np.ndarray:
+        """The pixels of mask whose ray meets the ground within the camera's depth range."""
+        v, u = pixels(mask)
+        a, b, c = self.n_cam
+        per_metre = a * (u - self.K.cx) / self.K.fx + b * (v - self.K.cy) / self.K.fy + c
+        inside = (per_metre < 0) & (self.offset < -per_metre * D455_MAX_RANGE_M)
+        out = np.zeros_like(mask)
+        out[v[inside], u[inside]] = True
+        return out
 
     def standing(self, within: np.ndarray, min_height: float) -> np.ndarray:
         """H x W: where the height averaged over the valid pixels of `within` in a 5 x 5 window clears
@@ -180,13 +193,20 @@ def _check_regions(mask: np.ndarray, label: int, height: _HeightAboveGround | No
     box standing on it: of such a region only the pixels whose local height (smoothed over 5 x 5, to
     beat the stereo noise) clears the minimum survive.
     """
-    count, regions, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8)
-    big = stats[:, cv2.CC_STAT_AREA] >= MIN_REGION_PIXELS[label]
-    big[0] = False
-    if height is None:
-        return big[regions], np.zeros_like(mask)
-    v, u = np.nonzero(mask)
+    count, regions = cv2.connectedComponents(mask.view(np.uint8), connectivity=8)
+    v, u = pixels(mask)
     region = regions[v, u]
+    big = np.bincount(region, minlength=count) >= MIN_REGION_PIXELS[label]
+    big[0] = False
+
+    def pixels_of(chosen: np.ndarray) -> np.ndarray:  # indexing at the mask's pixels, not the whole frame
+        out = np.zeros_like(mask)
+        pick = chosen[region]
+        out[v[pick], u[pick]] = True
+        return out
+
+    if height is None:
+        return pixels_of(big), np.zeros_like(mask)
     h = height.at(v, u)
     valid = np.isfinite(h)
     min_height = OBJECT_MIN_HEIGHT if label == OBJECT else INDICATOR_MIN_HEIGHT
@@ -197,20 +217,30 @@ def _check_regions(mask: np.ndarray, label: int, height: _HeightAboveGround | No
     with_depth = np.bincount(region[valid], minlength=count)
     good = np.bincount(region[valid], weights=plausible, minlength=count)
     confirmed = big & (with_depth > 0) & (good >= ABOVE_FRACTION * with_depth)
-    kept = confirmed[regions]
+    kept = pixels_of(confirmed)
     floor_like = big & (with_depth > 0) & ~confirmed
     if label != ROPE and floor_like.any():
-        inside = floor_like[regions]
+        inside = pixels_of(floor_like)
         standing = inside & height.standing(inside, min_height)
         kept |= _big_regions(standing, MIN_REGION_PIXELS[label])
-    return kept, (big & (with_depth == 0))[regions]
+    return kept, pixels_of(big & (with_depth == 0))
 
 
 def _big_regions(mask: np.ndarray, min_pixels: int) -> np.ndarray:
-    count, regions, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8)
-    big = stats[:, cv2.CC_STAT_AREA] >= min_pixels
-    big[0] = False
-    return big[regions]
+    count, regions = cv2.connectedComponents(mask.view(np.uint8), connectivity=8)
+    v, u = pixels(mask)
+    region = regions[v, u]
+    big = np.bincount(region, minlength=count) >= min_pixels
+    out = np.zeros_like(mask)
+    pick = big[region]
+    out[v[pick], u[pick]] = True
+    return out
+
+
+def pixels(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, columns) of a mask's pixels: np.nonzero's answer, an order of magnitude faster."""
+    flat = np.flatnonzero(mask)
+    return flat // mask.shape[1], flat % mask.shape[1]
 
 
 def _shadowed_sides(box: np.ndarray, hsv: np.ndarray, height: "_HeightAboveGround", masks: dict) -> np.ndarray:
@@ -218,13 +248,13 @@ def _shadowed_sides(box: np.ndarray, hsv: np.ndarray, height: "_HeightAboveGroun
     the camera's noise): next to the box found by colour, dark pixels standing above the ground are box."""
     if not box.any():
         return box
-    v, u = np.nonzero(box)
+    v, u = pixels(box)
     top, bottom = max(v.min() - SIDE_MARGIN_PX, 0), v.max() + SIDE_MARGIN_PX + 1
     left, right = max(u.min() - SIDE_MARGIN_PX, 0), u.max() + SIDE_MARGIN_PX + 1
-    window = np.zeros_like(box)
-    window[top:bottom, left:right] = True
-    dark = window & (hsv[..., 2] < DARK_VALUE) & ~masks[ROPE] & ~masks[INDICATOR] & ~box
-    dv, du = np.nonzero(dark)
+    win = (slice(top, bottom), slice(left, right))
+    dark = (hsv[win][..., 2] < DARK_VALUE) & ~masks[ROPE][win] & ~masks[INDICATOR][win] & ~box[win]
+    dv, du = pixels(dark)
+    dv, du = dv + top, du + left
     h = height.at(dv, du)
     standing = np.zeros_like(box)
     ok = np.isfinite(h)
@@ -238,6 +268,10 @@ def _touching(mask: np.ndarray, near: np.ndarray) -> np.ndarray:
     if not mask.any():
         return mask
     count, regions = cv2.connectedComponents(mask.view(np.uint8), connectivity=8)
-    touch = np.bincount(regions[near & mask], minlength=count) > 0
-    touch[0] = False
-    return touch[regions]
+    v, u = pixels(mask)
+    region = regions[v, u]
+    touch = np.bincount(region[near[v, u]], minlength=count) > 0
+    out = np.zeros_like(mask)
+    pick = touch[region]
+    out[v[pick], u[pick]] = True
+    return out
