@@ -107,10 +107,33 @@ def test_gip_mask_is_the_region_over_pixel_centres():
     assert not goal.mask.all()
 
 
-def test_gip_target_away_from_the_agent_gives_the_box_and_an_empty_mask():
+def _nearest_on_grid(box, target, inside):
+    rows, cols = np.meshgrid(np.linspace(-0.5, W - 0.5, 401), np.linspace(-0.5, W - 0.5, 401))
+    grid = window(box).to_xy(np.column_stack([rows.ravel(), cols.ravel()]))
+    return np.min(np.linalg.norm(grid[inside(grid)] - target, axis=1))
+
+
+def test_gip_without_overlap_takes_the_nearest_point_of_the_triangle():
+    box = np.array([3.0, 0.0])
+    target = np.array([2.5, 2.0])  # sideways: the sector around box -> target misses the +-16 degree triangle
+    centres = window(box).pixel_grid_xy()
+    away = np.linalg.norm(centres - box, axis=-1) > 1e-6  # the two share only their apex, the box
+    assert not (in_triangle(centres, box) & in_sector(centres, box, target) & away).any()
+    goal = plan_gip(window(box), target, REACH)
+    assert in_triangle(goal.point, box) and in_window(goal.point, box)
+    best = _nearest_on_grid(box, target, lambda g: in_triangle(g, box))
+    assert best - 2 * SIDE / 400 <= np.linalg.norm(goal.point - target) <= best + 1e-9
+    assert goal.point[1] > 0.05  # a sideways step towards the target, not the box itself
+    expected = in_window(centres, box) & in_triangle(centres, box)
+    nearest = np.unravel_index(np.argmin(np.linalg.norm(centres - goal.point, axis=-1)), (W, W))
+    expected[nearest] = True
+    np.testing.assert_array_equal(goal.mask, expected)
+
+
+def test_gip_target_behind_the_box_gives_the_box():
     goal = plan_gip(window(BOX), np.array([6.0, 0.0]), REACH)
-    np.testing.assert_allclose(goal.point, BOX)
-    assert not goal.mask.any() and len(goal.region) == 0
+    np.testing.assert_allclose(goal.point, BOX, atol=1e-9)  # the triangle's apex is nearest: no pull helps
+    assert goal.mask.any()
 
 
 def test_window_polygon_is_the_window_with_the_box_mid_right_edge():

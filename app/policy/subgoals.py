@@ -18,8 +18,11 @@ GIP: the intersection of two areas, inside the window, and the point of it neare
   Pulling the rope towards any point of the arm's reach moves the box into that triangle.
 - The target tolerance sector: apex at the box, bisector along box -> target, span pi/6, unbounded.
 All three are convex, so the region is a convex polygon: the window square clipped by the five
-half-planes. When it has no area (the target lies away from the agent), the subgoal is the box
-itself and the mask is empty: no outcome of this agent's pulls helps.
+half-planes. The paper does not say what happens when the sector misses the triangle, which is
+common: from a box 3 m away the triangle's apex angle is only +-16 degrees. Then the region is the
+triangle inside the window, and the subgoal its point nearest the target: the most this agent can
+do towards it (a sideways pull, which another agent's pull can complete). When the target lies
+behind the box, seen from the agent, that point is the box itself: nothing this agent does helps.
 
 The region's mask (w x w bool, the pixels whose centres lie inside) masks the S-RPM and DPN's
 predicted outcome maps (Fig. 2 of the paper). The subgoal's own pixel is always set, so the S-RPM
@@ -140,19 +143,25 @@ def plan_lgp(window, target_xy) -> Subgoal:
 def plan_gip(window, target_xy, reach: float, span: float = SECTOR_SPAN) -> Subgoal:
     """Geometric intersection planner; `reach` is the arm's maximum reach (the triangle's half-base)."""
     box_xy, target_xy = window.box_xy, np.asarray(target_xy, dtype=float)[:2]
-    polygon = window_polygon(window)
-    planes = [_halfplanes_polygon(polygon), _halfplanes_triangle(box_xy, reach)]
-    if np.linalg.norm(target_xy - box_xy) > _EPS:
-        planes.append(_halfplanes_sector(box_xy, target_xy, span))
-    normals = np.concatenate([n for n, _ in planes])
-    offsets = np.concatenate([o for _, o in planes])
-    for normal, offset in zip(normals[4:], offsets[4:]):
-        polygon = _clip(polygon, normal, offset)
-    empty = np.zeros((window.size, window.size), dtype=bool)
-    if _area(polygon) < 1e-8:
-        return Subgoal(box_xy.copy(), empty, np.zeros((0, 2)))
+    outline = window_polygon(window)
+    reachable = [_halfplanes_polygon(outline), _halfplanes_triangle(box_xy, reach)]
+    region = _region(outline, reachable + ([_halfplanes_sector(box_xy, target_xy, span)]
+                                           if np.linalg.norm(target_xy - box_xy) > _EPS else []))
+    if region is None:  # the sector misses the triangle: the best the easy-reach area offers
+        region = _region(outline, reachable)
+    polygon, normals, offsets = region
     point = nearest_in_polygon(polygon, target_xy)
     return Subgoal(point, _mask(window.pixel_grid_xy(), normals, offsets, point), polygon)
+
+
+def _region(outline: np.ndarray, planes: list) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The window outline clipped by the half-planes after its own, with all of them; None without area."""
+    normals = np.concatenate([n for n, _ in planes])
+    offsets = np.concatenate([o for _, o in planes])
+    polygon = outline
+    for normal, offset in zip(normals[4:], offsets[4:]):
+        polygon = _clip(polygon, normal, offset)
+    return (polygon, normals, offsets) if _area(polygon) >= 1e-8 else None
 
 
 PLANNERS = ("gip", "lgp")
