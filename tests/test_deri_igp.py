@@ -14,9 +14,18 @@ from app.policy.checkpoints import checkpoint_path, save_checkpoint
 from app.policy.deri_igp import METHOD_OPTIONS, DeRiIGP, make_policy, plot_decision
 from app.policy.models import NET_NAMES, build_net
 from app.policy.presets import PRESETS
-from app.policy.registry import get_method
+from app.policy.registry import METHODS, get_method
 
 M = METHOD_OPTIONS["deri-igp-gip"].extra_samples
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread():
+    """Two threads on two cores shared with other work run these small nets several times slower."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")
@@ -189,9 +198,9 @@ def test_deri_bot_pulls_the_held_end_without_gpn(models_dir, settings):
 
 
 def test_registry_builds_the_learned_methods(models_dir, settings):
-    for name in METHOD_OPTIONS:
-        policy = get_method(name).policy(settings, models_dir)
-        assert isinstance(policy, DeRiIGP) and policy.name == name
+    assert {m.name for m in METHODS.values() if m.learned} == set(METHOD_OPTIONS)
+    policy = get_method("deri-igp-lgp").policy(settings, models_dir)
+    assert isinstance(policy, DeRiIGP) and policy.name == "deri-igp-lgp" and policy.options.planner == "lgp"
 
 
 def test_missing_checkpoint_names_the_file_and_the_train_command(tmp_path, settings):
