@@ -8,6 +8,7 @@ later run with the same task and settings reuses those files, so a cut-short eva
 
 from __future__ import annotations
 
+import json
 import math
 import multiprocessing
 import os
@@ -103,8 +104,6 @@ def run_job(job: EpisodeJob) -> dict:
 
 def _finished(folder: Path, seed: int, config: str) -> dict | None:
     """A record of this episode from an earlier run with the same configuration, if there is one."""
-    import json
-
     path = folder / f"episode_{seed:05d}.json"
     if not path.exists():
         return None
