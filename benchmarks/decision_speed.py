@@ -68,7 +68,8 @@ def random_models(folder: Path) -> Path:
 
 def measure(rig, settings, policy, repeats: int) -> dict[str, list[float]]:
     thresholds = ColourThresholds()
-    nets = {name: Timed(getattr(policy.models, name)) for name in ("grasp_probabilities", "pull_points", "outcome_maps")}
+    nets = {name: Timed(getattr(policy.models, name))
+            for name in ("grasp_probabilities", "pull_points", "outcome_maps")}
     for name, timed in nets.items():
         setattr(policy.models, name, timed)
     out = {k: [] for k in ("total", "perception", "policy", "gpn", "ppn", "dpn", "rest")}

@@ -8,13 +8,14 @@ import torch
 from app.episode import observe
 from app.errors import UserError
 from app.igp import retreat
-from app.perception.maps import MapConfig, ground_to_map_pixel
+from app.perception.maps import MapConfig, SRPMWindow, ground_to_map_pixel
 from app.perception.segmentation import ColourThresholds
 from app.policy.checkpoints import checkpoint_path, save_checkpoint
-from app.policy.deri_igp import METHOD_OPTIONS, DeRiIGP, make_policy, plot_decision
+from app.policy.deri_igp import METHOD_OPTIONS, DeRiIGP, make_policy, plot_decision, score_outcomes
 from app.policy.models import NET_NAMES, build_net
 from app.policy.presets import PRESETS
 from app.policy.registry import METHODS, get_method
+from app.policy.subgoals import plan_gip, plan_lgp
 
 M = METHOD_OPTIONS["deri-igp-gip"].extra_samples
 
@@ -127,10 +128,10 @@ def test_lgp_picks_the_hand_computed_argmin_of_predicted_distance(models_dir, ob
         xy = by_agent[cand.agent].maps.window.to_xy(rc[None])[0]
         world = observation.agents[cand.agent].to_world(np.array([xy[0], xy[1], 0.0]))[:2]
         distances.append(np.linalg.norm(world - observation.target_world))
-    now = np.linalg.norm(observation.box_world - observation.target_world)
-    distances = np.array(distances)
-    # predictions nearer than now compete; when there are none, all do
-    expected = np.where(distances < now, distances, np.inf) if (distances < now).any() else distances
+    pixel = MapConfig().srpm_window_m / MapConfig().size
+    better = np.array(distances) < np.linalg.norm(observation.box_world - observation.target_world) - pixel
+    # predictions nearer than now (by more than a pixel) compete; when there are none, all do
+    expected = np.where(better, distances, np.inf) if better.any() else np.array(distances)
     np.testing.assert_allclose([c.score for c in decision.candidates], expected, rtol=1e-6)
     best = decision.candidates[int(np.argmin(expected))]
     assert action.agent == best.agent
@@ -219,3 +220,48 @@ def test_decision_png(models_dir, observation, settings, tmp_path):
     path = tmp_path / "decision.png"
     plot_decision(policy.last_decision, path)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
+
+
+# -- the selection rule on hand-made outcome maps: agent at the world origin, box 3 m ahead, target 2 m
+# -- beyond the box towards the agent
+BOX_XY, TARGET = np.array([3.0, 0.0]), np.array([1.0, 0.0])
+IN_REGION, OFF_REGION = np.array([2.5, 0.0]), np.array([2.0, 0.8])  # 1.5 m and 1.28 m from the target
+
+
+def _score(points, planner):
+    win = SRPMWindow(BOX_XY, MapConfig())
+    goal = plan_gip(win, TARGET, 0.85) if planner == "gip" else plan_lgp(win, TARGET)
+    maps = np.stack([win.blob(np.asarray(p)[None]) for p in points])
+    n = len(points)
+    return score_outcomes(maps, np.stack([goal.mask] * n), [win] * n, [np.eye(4)] * n, TARGET, BOX_XY)
+
+
+def test_selection_prefers_progress_inside_the_subgoal_region():
+    result = _score([OFF_REGION, IN_REGION, BOX_XY], "gip")
+    assert result.on_region
+    assert list(result.in_region) == [False, True, True]  # the box staying put is at the region's apex
+    assert np.isinf(result.scores[0]) and np.isinf(result.scores[2])  # off-region; no progress
+    assert result.scores[1] == pytest.approx(1.5, abs=0.01)
+    np.testing.assert_allclose(result.world[1], IN_REGION, atol=0.01)  # the refined peak reads the blob back
+    assert int(np.argmin(result.scores)) == 1
+
+
+def test_selection_falls_back_to_the_unmasked_readings_without_progress_in_the_region():
+    result = _score([BOX_XY, OFF_REGION], "gip")
+    assert not result.on_region
+    np.testing.assert_allclose(result.scores, [2.0, np.linalg.norm(OFF_REGION - TARGET)], atol=0.01)
+    assert int(np.argmin(result.scores)) == 1
+
+
+def test_selection_with_lgp_is_the_plain_nearest_prediction():
+    result = _score([IN_REGION, OFF_REGION], "lgp")  # LGP's region is the whole window
+    assert list(result.in_region) == [True, True]
+    assert int(np.argmin(result.scores)) == 1
+
+
+def test_a_tail_inside_the_region_does_not_count():
+    win = SRPMWindow(BOX_XY, MapConfig())
+    goal = plan_gip(win, TARGET, 0.85)
+    outcome = win.blob(OFF_REGION[None]) + 0.2 * win.blob(IN_REGION[None])  # mostly off, a little in
+    result = score_outcomes(outcome[None], goal.mask[None], [win], [np.eye(4)], TARGET, BOX_XY)
+    assert not result.in_region[0]

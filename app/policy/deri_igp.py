@@ -19,7 +19,8 @@ One decision, for all agents at once:
    the 3 x 3 cells around it. The region mask applies as Fig. 2 says: a candidate counts as reaching
    its region when the masked map's peak is at least half the unmasked peak (the most likely outcome
    lies in the region, not only a tail of it). Candidates predicted to reach their region and bring the
-   box nearer the target than it is now compete on the predicted distance of the masked reading; when
+   box nearer the target than it is now (by more than a pixel of the window) compete on the predicted
+   distance of the masked reading; when
    there is none, every candidate competes on its unmasked reading. Distances are to the episode's
    target, in the world frame, so agents with different subgoals stay comparable (distance to one's
    own subgoal would favour an agent whose subgoal is the box itself, which a pull that does nothing
@@ -39,7 +40,13 @@ import numpy as np
 
 from app.errors import UserError
 from app.perception.maps import (
-    AgentMaps, MapConfig, SRPMWindow, cell_ground_points, ground_to_map_pixel, make_maps, map_pixel_to_ground,
+    AgentMaps,
+    MapConfig,
+    SRPMWindow,
+    cell_ground_points,
+    ground_to_map_pixel,
+    make_maps,
+    map_pixel_to_ground,
 )
 from app.perception.segmentation import ROPE
 from app.policy import encoding
@@ -303,33 +310,46 @@ class DeRiIGP(Policy):
     # -- selection --------------------------------------------------------------------------------
 
     def _score(self, rows, maps: np.ndarray, obs: Observation) -> tuple[list[Candidate], bool]:
-        target = np.asarray(obs.target_world, dtype=float)
-        now = float(np.linalg.norm(np.asarray(obs.box_world, dtype=float) - target))
-        masks = np.stack([p["subgoal"].mask for p, _, _ in rows])
-        masked = maps * masks
-        full_rc, full_peak = peak_positions(maps)
-        region_rc, region_peak = peak_positions(masked)
-        in_region = masks.any(axis=(1, 2)) & (region_peak >= REGION_PEAK_FRACTION * full_peak) & (full_peak > 0)
-        full_world = self._to_world(rows, full_rc)
-        region_world = self._to_world(rows, region_rc)
-        d_full = np.linalg.norm(full_world - target, axis=1)
-        d_region = np.where(in_region, np.linalg.norm(region_world - target, axis=1), np.inf)
-        on_region = bool(np.any(d_region < now))
-        use_region = in_region & on_region
-        scores = np.where(d_region < now, d_region, np.inf) if on_region else d_full
-        candidates = []
-        for k, (p, q, proposed) in enumerate(rows):
-            rc, world = (region_rc[k], region_world[k]) if use_region[k] else (full_rc[k], full_world[k])
-            candidates.append(Candidate(p["index"], p["grasp"], p["grasp_pixel"], p["start"], q, proposed, rc, world,
-                                        bool(in_region[k]), float(scores[k])))
-        return candidates, on_region
+        result = score_outcomes(maps, np.stack([p["subgoal"].mask for p, _, _ in rows]),
+                                [p["maps"].window for p, _, _ in rows], [p["agent"].T_world_base for p, _, _ in rows],
+                                np.asarray(obs.target_world, dtype=float), np.asarray(obs.box_world, dtype=float))
+        candidates = [Candidate(p["index"], p["grasp"], p["grasp_pixel"], p["start"], q, proposed, result.rc[k],
+                                result.world[k], bool(result.in_region[k]), float(result.scores[k]))
+                      for k, (p, q, proposed) in enumerate(rows)]
+        return candidates, result.on_region
 
-    def _to_world(self, rows, rc: np.ndarray) -> np.ndarray:
-        out = np.empty((len(rows), 2))
-        for k, (p, _, _) in enumerate(rows):
-            xy = p["maps"].window.to_xy(rc[k:k + 1])[0]
-            out[k] = p["agent"].to_world(np.array([xy[0], xy[1], 0.0]))[:2]
-        return out
+
+@dataclass(frozen=True)
+class Scores:
+    rc: np.ndarray  # (B, 2) the reading each score comes from, (row, col) in the candidate's window
+    world: np.ndarray  # (B, 2) the same, world frame
+    in_region: np.ndarray  # (B,) bool
+    scores: np.ndarray  # (B,) predicted box-target distance; inf: not in the running
+    on_region: bool  # whether candidates competed on their in-region readings
+
+
+def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow], T_world_base: list[np.ndarray],
+                   target_world: np.ndarray, box_world: np.ndarray) -> Scores:
+    """Step 5 of the module's note, on DPN's (B, w, w) outcome maps and each candidate's region mask."""
+    now = float(np.linalg.norm(box_world - target_world))
+    full_rc, full_peak = peak_positions(maps)
+    region_rc, region_peak = peak_positions(maps * masks)
+    in_region = masks.any(axis=(1, 2)) & (full_peak > 0) & (region_peak >= REGION_PEAK_FRACTION * full_peak)
+
+    def world(rc):
+        return np.array([(T @ np.array([*win.to_xy(rc[k:k + 1])[0], 0.0, 1.0]))[:2]
+                         for k, (win, T) in enumerate(zip(windows, T_world_base))]).reshape(-1, 2)
+
+    full_world, region_world = world(full_rc), world(region_rc)
+    d_region = np.where(in_region, np.linalg.norm(region_world - target_world, axis=1), np.inf)
+    # progress finer than a pixel of the window is no prediction of progress (a no-move outcome read
+    # at the region's apex comes out a fraction of a pixel nearer)
+    progress = d_region < now - np.array([win.resolution for win in windows])
+    if progress.any():
+        return Scores(np.where(in_region[:, None], region_rc, full_rc),
+                      np.where(in_region[:, None], region_world, full_world), in_region,
+                      np.where(progress, d_region, np.inf), True)
+    return Scores(full_rc, full_world, in_region, np.linalg.norm(full_world - target_world, axis=1), False)
 
 
 def peak_positions(maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -352,7 +372,9 @@ def peak_positions(maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def make_policy(name: str, settings: Settings, models_dir: Path, seed: int | None = 0) -> DeRiIGP:
     """A learned method by name (app/policy/registry.py builds them lazily through this)."""
-    from app.policy.checkpoints import load_models  # torch loads only when a learned method is used
+    from app.policy.checkpoints import (
+        load_models,  # torch loads only when a learned method is used
+    )
 
     options = METHOD_OPTIONS.get(name)
     if options is None:
