@@ -4,7 +4,7 @@ placed one at a time, each frame compared with the one before it.
 The new item's pixels are those that changed. Their hues are taken around their circular mean
 (red wraps past 0/179), the range is that of the core (pixels near the median hue) widened by a
 margin, and saturation, value and chroma floors sit below the item's darkest few percent (its shaded
-sides), but above the floor's own saturation and chroma so that the floor never passes.
+sides); the saturation floor also stays above the empty floor's, so that the floor never passes.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from app.errors import UserError
 from app.perception.segmentation import ColourThresholds, HSVRange
 
 CHANGE_LEVEL = 40  # per-channel difference (0-255) that counts as "changed"
-MIN_PIXELS = 12  # the 5 cm indicator disc covers about 25 pixels from 3 m
+MIN_PIXELS = 6  # the 5 cm indicator disc covers 10-25 pixels from 3 m
 CORE_HUE = 12  # hue units either side of the median that count as the item's own colour
 HUE_MARGIN = 5
 LOW_SHARE = 0.6  # floors at this share of the core's darkest and palest few percent (shaded sides)
@@ -33,11 +33,11 @@ class FittedRange:
 
 
 def difference_mask(before_rgb: np.ndarray, after_rgb: np.ndarray) -> np.ndarray:
-    """Pixels that changed between two frames, cleaned of single-pixel noise."""
+    """Pixels that changed between two frames."""
+    # Camera noise moves a channel by a few levels, far below CHANGE_LEVEL: no morphological clean-up,
+    # which would erase a far indicator (10-20 pixels) altogether.
     diff = np.abs(after_rgb.astype(np.int16) - before_rgb.astype(np.int16)).max(axis=2)
-    mask = (diff > CHANGE_LEVEL).astype(np.uint8)
-    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-    return mask.astype(bool)
+    return diff > CHANGE_LEVEL
 
 
 def fit_range(after_rgb: np.ndarray, mask: np.ndarray, background_rgb: np.ndarray, name: str) -> HSVRange:
@@ -58,14 +58,12 @@ def fit_range(after_rgb: np.ndarray, mask: np.ndarray, background_rgb: np.ndarra
     hi = int(np.ceil(mean + hi_off + HUE_MARGIN)) % 180
     sat, val = hsv[core, 1], hsv[core, 2]
     chroma = sat * val / 255
-    background = cv2.cvtColor(background_rgb, cv2.COLOR_RGB2HSV).reshape(-1, 3).astype(np.float64)
-    floor_sat = np.percentile(background[:, 1], 99.9)
-    floor_chroma = np.percentile(background[:, 1] * background[:, 2] / 255, 99.9)
+    floor_sat = np.percentile(cv2.cvtColor(background_rgb, cv2.COLOR_RGB2HSV)[..., 1], 99.9)
     return HSVRange(
         (lo, hi),
         sat_min=int(np.clip(max(LOW_SHARE * np.percentile(sat, 2), floor_sat + 10), 0, 255)),
         val_min=int(np.clip(LOW_SHARE * np.percentile(val, 2), 0, 255)),
-        chroma_min=int(np.clip(max(LOW_SHARE * np.percentile(chroma, 2), floor_chroma + 5), 0, 255)),
+        chroma_min=int(np.clip(LOW_SHARE * np.percentile(chroma, 2), 0, 255)),
     )
 
 
