@@ -79,16 +79,18 @@ class TruthScene:
 
 
 DRAG_CHANCE = 0.7
-DRAG_DISTANCE = (0.2, 0.7)  # m
+DRAG_DISTANCE = (0.3, 0.9)  # m
 DRAG_SPEED = 0.3  # m/s, along the floor at rope height
+DRAG_SPREAD = np.radians(70.0)  # around the direction to the dragging agent
 
 
-def random_scene(seed: int, settings) -> TruthScene:
-    """A random world (1-3 agents, random look), sometimes after a random drag on one rope so the rope
-    does not always lie as freshly laid and the box is turned; every camera's view with its truth."""
+def random_scene(seed: int, settings, appearance: Appearance | None = None) -> TruthScene:
+    """A random world (1-3 agents, a random look unless `appearance` is given), sometimes after a
+    random drag on one rope so the rope does not always lie as freshly laid and the box is turned and
+    brought nearer; every camera's view with its truth."""
     rng = np.random.default_rng([seed, 0x5CE7E])
     n_agents = int(rng.integers(1, 4))
-    appearance = draw_appearance(seed)
+    appearance = appearance or draw_appearance(seed)
     rig = build_fake_rig(RigRequest(fake=True, n_agents=n_agents), seed, settings, appearance=appearance)
     try:
         world = rig.agents[0].camera.world
@@ -116,7 +118,9 @@ def _drag_rope(world: SimWorld, agents, rng: np.random.Generator) -> None:
     link = int(rng.integers(len(links) // 4, max(len(links) // 4 + 1, 3 * len(links) // 4)))
     start = world.data.xpos[links[link]].copy()
     start[2] = 0.05
-    angle = rng.uniform(-np.pi, np.pi)
+    # Mostly towards the agent, as its pulls go: the box comes nearer than where scenarios start it.
+    to_agent = world.T_world_base[i][:2, 3] - start[:2]
+    angle = np.arctan2(to_agent[1], to_agent[0]) + rng.uniform(-DRAG_SPREAD, DRAG_SPREAD)
     distance = rng.uniform(*DRAG_DISTANCE)
     step = np.array([np.cos(angle), np.sin(angle), 0.0]) * distance
     hand = f"hand{i}"

@@ -31,6 +31,7 @@ OTHER, ROPE, OBJECT, INDICATOR = 0, 1, 2, 3
 # it for the indicator on its top. The stereo noise in height at 4 m is about 1 cm per pixel.
 OBJECT_MIN_HEIGHT = 0.015
 INDICATOR_MIN_HEIGHT = 0.03
+BOX_MAX_HEIGHT = 0.16  # the tallest box (0.10 m) and its indicator, with the stereo noise's margin
 ROPE_MAX_HEIGHT = 0.25  # a rope lies on the floor; orange things higher up are something else
 ABOVE_FRACTION = 0.5  # of a region's depth pixels
 # The D455's stereo error (Intel: sigma_z = z^2 * subpixel / (f * baseline)), taken twice over for
@@ -72,9 +73,9 @@ class ColourThresholds:
     """Defaults fit the fake world's orange rope, green box, magenta indicator and blue gloves, with the
     colour tolerance of sim_fakes/appearance.py (hue +-6 degrees, saturation and value scaled)."""
 
-    rope: HSVRange = HSVRange((2, 22), 105, 35, 40)
-    object: HSVRange = HSVRange((38, 88), 75, 25, 22)
-    indicator: HSVRange = HSVRange((128, 172), 70, 25, 22)
+    rope: HSVRange = HSVRange((2, 22), 105, 20, 25)
+    object: HSVRange = HSVRange((38, 88), 75, 10, 12)
+    indicator: HSVRange = HSVRange((128, 172), 70, 15, 15)
     hand: HSVRange = HSVRange((100, 125), 120, 50)  # a human partner's gloves; not one of the paper's labels
 
 
@@ -99,7 +100,7 @@ def segment(frame: Frame, thresholds: ColourThresholds, calibration: AgentCalibr
     # itself) that depth did confirm: colour alone would take far coloured floor beyond the range.
     near_box = cv2.dilate((kept[OBJECT] | kept[INDICATOR]).view(np.uint8), np.ones((5, 5), np.uint8)).view(bool)
     if height is not None:  # beyond the camera's range a hole is no surprise, and no box is there
-        for label in (OBJECT, INDICATOR):
+        for label in (ROPE, OBJECT, INDICATOR):
             undecided[label] = height.within_range(undecided[label])
     box = kept[OBJECT] | _touching(undecided[OBJECT], near_box)
     if height is not None:
@@ -212,8 +213,10 @@ def _check_regions(mask: np.ndarray, label: int, height: _HeightAboveGround | No
     min_height = OBJECT_MIN_HEIGHT if label == OBJECT else INDICATOR_MIN_HEIGHT
     if label == ROPE:
         plausible = h[valid] <= ROPE_MAX_HEIGHT
-    else:  # clear of the stereo noise too: far floor specks of the box's colour are no box
-        plausible = h[valid] >= np.maximum(min_height, 2.0 * height.sigma_at(v[valid], u[valid]))
+    else:  # clear of the stereo noise too (far floor specks of the box's colour are no box), and no
+        # higher than a box (arms and masts are not)
+        hv = h[valid]
+        plausible = (hv >= np.maximum(min_height, 2.0 * height.sigma_at(v[valid], u[valid]))) & (hv <= BOX_MAX_HEIGHT)
     with_depth = np.bincount(region[valid], minlength=count)
     good = np.bincount(region[valid], weights=plausible, minlength=count)
     confirmed = big & (with_depth > 0) & (good >= ABOVE_FRACTION * with_depth)
@@ -237,6 +240,16 @@ def _big_regions(mask: np.ndarray, min_pixels: int) -> np.ndarray:
     return out
 
 
+def _largest_region(mask: np.ndarray) -> np.ndarray:
+    count, regions = cv2.connectedComponents(mask.view(np.uint8), connectivity=8)
+    v, u = pixels(mask)
+    region = regions[v, u]
+    out = np.zeros_like(mask)
+    pick = region == np.argmax(np.bincount(region, minlength=count)[1:]) + 1
+    out[v[pick], u[pick]] = True
+    return out
+
+
 def pixels(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(rows, columns) of a mask's pixels: np.nonzero's answer, an order of magnitude faster."""
     flat = np.flatnonzero(mask)
@@ -248,7 +261,7 @@ def _shadowed_sides(box: np.ndarray, hsv: np.ndarray, height: "_HeightAboveGroun
     the camera's noise): next to the box found by colour, dark pixels standing above the ground are box."""
     if not box.any():
         return box
-    v, u = pixels(box)
+    v, u = pixels(_largest_region(box))
     top, bottom = max(v.min() - SIDE_MARGIN_PX, 0), v.max() + SIDE_MARGIN_PX + 1
     left, right = max(u.min() - SIDE_MARGIN_PX, 0), u.max() + SIDE_MARGIN_PX + 1
     win = (slice(top, bottom), slice(left, right))
@@ -258,7 +271,7 @@ def _shadowed_sides(box: np.ndarray, hsv: np.ndarray, height: "_HeightAboveGroun
     h = height.at(dv, du)
     standing = np.zeros_like(box)
     ok = np.isfinite(h)
-    ok[ok] = h[ok] >= np.maximum(OBJECT_MIN_HEIGHT, 2.0 * height.sigma_at(dv[ok], du[ok]))
+    ok[ok] = (h[ok] >= np.maximum(OBJECT_MIN_HEIGHT, 2.0 * height.sigma_at(dv[ok], du[ok]))) & (h[ok] <= BOX_MAX_HEIGHT)
     standing[dv[ok], du[ok]] = True
     return _touching(standing, cv2.dilate(box.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool))
 
