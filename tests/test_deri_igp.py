@@ -198,6 +198,27 @@ def test_deri_bot_pulls_the_held_end_without_gpn(models_dir, settings):
         np.testing.assert_array_equal(a.grasp_pixel, expected)
 
 
+def test_unseen_distant_box_is_sought_at_the_far_end_of_the_rope(models_dir, settings):
+    from app.rig import RigRequest, open_episode
+
+    rig = open_episode(RigRequest(fake=True, n_agents=1, task="distant-acquisition", episode_index=9), settings,
+                       seed=1)
+    try:
+        for agent in rig.agents:
+            retreat(agent.arm, settings)
+        obs = observe(rig, settings, ColourThresholds())
+        true_box = rig.truth.box_position()[:2]
+    finally:
+        rig.close()
+    assert obs.box_world is None  # 9 m away: beyond the depth range
+    policy = make_policy("deri-igp-gip", settings, models_dir)
+    action = policy.decide(obs)
+    decision = policy.last_decision
+    assert action is not None and decision.box_estimated
+    assert np.linalg.norm(decision.box_world - true_box) < 0.5
+    assert len(decision.candidates) == M + 1
+
+
 def test_registry_builds_the_learned_methods(models_dir, settings):
     assert {m.name for m in METHODS.values() if m.learned} == set(METHOD_OPTIONS)
     policy = get_method("deri-igp-lgp").policy(settings, models_dir)

@@ -4,7 +4,8 @@ One decision, for all agents at once:
 1. Per agent, the subgoal planner (LGP or GIP, app/policy/subgoals.py) turns the box and the target
    into a local goal in the box's S-RPM window, and the maps d, s, r, v, p are made for it. v and p
    carry the subgoal, not the far target: the nets learned from one-step outcomes (hindsight goals).
-   p is masked by the subgoal region (Fig. 2).
+   p is masked by the subgoal region (Fig. 2). When no camera sees the box (beyond the D455's depth
+   range, as at the start of distant acquisition), the far end of the perceived rope stands in for it.
 2. GPN's probability map, restricted to reachable rope pixels (r == 1) the workspace admits, is
    sampled for the grasp pixel (rg: uniformly over those pixels); its ground point, snapped to the
    nearest rope pixel of the full image, is the grasp. One GPN batch for all agents.
@@ -118,6 +119,7 @@ class Decision:
     box_world: np.ndarray
     target_world: np.ndarray
     competed_on_region: bool  # True: some candidate was predicted to reach its region and make progress
+    box_estimated: bool = False  # the box was not seen: box_world is the far end of the perceived rope
 
     @property
     def dropped(self) -> int:
@@ -133,6 +135,8 @@ class Decision:
             "candidates": len(self.candidates),
             "dropped": self.dropped,
             "competed_on_region": self.competed_on_region,
+            "box_world": self.box_world.tolist(),
+            "box_estimated": self.box_estimated,
             "subgoals_base": [a.subgoal.point.tolist() for a in self.agents],
             "scores": [_finite(c.score) for c in self.candidates],
         }
@@ -162,8 +166,12 @@ class DeRiIGP(Policy):
 
     def decide(self, obs: Observation) -> IGPAction | None:
         self.last_decision = None
-        if obs.box_world is None:
-            return None
+        estimated = obs.box_world is None
+        if estimated:  # beyond the cameras' depth range (distant acquisition): the rope leads to the box
+            box = far_rope_end(obs)
+            if box is None:
+                return None
+            obs = replace(obs, box_world=box)
         prepared = [p for p in (self._prepare(i, a, obs) for i, a in enumerate(obs.agents)) if p is not None]
         if not prepared:
             return None
@@ -190,7 +198,7 @@ class DeRiIGP(Policy):
         candidates, on_region = self._score(rows, maps, obs)
         chosen = int(np.argmin([c.score for c in candidates]))
         self.last_decision = Decision(self.name, agents, candidates, maps, chosen, np.asarray(obs.box_world, float),
-                                      np.asarray(obs.target_world, float), on_region)
+                                      np.asarray(obs.target_world, float), on_region, estimated)
         best = candidates[chosen]
         return IGPAction(best.agent, best.grasp_base, (best.pull_base,))
 
@@ -350,6 +358,20 @@ def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow
                       np.where(in_region[:, None], region_world, full_world), in_region,
                       np.where(progress, d_region, np.inf), True)
     return Scores(full_rc, full_world, in_region, np.linalg.norm(full_world - target_world, axis=1), False)
+
+
+def far_rope_end(obs: Observation) -> np.ndarray | None:
+    """World (x, y) of the perceived rope point furthest from its agent: where a rope whose box lies
+    beyond the depth range ends (its pixels still meet the ground plane; the box's have no depth)."""
+    best, distance = None, -1.0
+    for agent in obs.agents:
+        rope = agent.view.rope_points_base
+        if len(rope) == 0:
+            continue
+        k = int(np.argmax(np.linalg.norm(rope[:, :2], axis=1)))
+        if np.linalg.norm(rope[k, :2]) > distance:
+            best, distance = agent.to_world(rope[k])[:2], float(np.linalg.norm(rope[k, :2]))
+    return best
 
 
 def peak_positions(maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
