@@ -74,6 +74,15 @@ def spied(policy: DeRiIGP) -> dict[str, Recorder]:
     return spies
 
 
+def test_observation_carries_what_the_maps_need(observation, settings):
+    from app.perception.segmentation import segment
+
+    for agent in observation.agents:
+        assert agent.frame is not None and agent.calibration is not None
+        np.testing.assert_array_equal(agent.labels, segment(agent.frame, ColourThresholds(), agent.calibration))
+        np.testing.assert_allclose(agent.tcp_base, settings.retreat_xyz)  # the arms were sent to retreat
+
+
 def test_gip_returns_a_feasible_action_on_reachable_rope(models_dir, observation, settings):
     policy = make_policy("deri-igp-gip", settings, models_dir)
     spies = spied(policy)
