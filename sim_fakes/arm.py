@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from app.hardware import ur5e_kinematics as ur5e
@@ -56,21 +58,36 @@ def trapezoid_duration(distance: float, speed: float, acceleration: float) -> fl
     return 2 * t_acc + (distance - speed * t_acc) / speed
 
 
+@functools.lru_cache(maxsize=8)
+def _start_joints(start_xyz: tuple[float, float, float]) -> np.ndarray | None:
+    """Joint angles of the tool-down start pose, solved once per pose: from HOME_Q the solver needs its
+    slow retries (about 0.2 s), and data generation builds an arm for every scene."""
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = start_xyz
+    return ur5e.inverse(T, HOME_Q, _tcp_offset())
+
+
 ABORT_POLL_PERIOD = 0.5  # s of simulation between checks of the watch condition during a motion
 
 
 class FakeArm(Arm):
-    def __init__(self, world: SimWorld, agent: int, guard: MotionGuard, start_xyz=(0.0, 0.5, 0.4)):
+    def __init__(self, world: SimWorld, agent: int, guard: MotionGuard, start_xyz=(0.0, 0.5, 0.4),
+                 instant_free_moves: bool = False):
         super().__init__(guard)
         self.world = world
         self.agent = agent
+        # Data generation skips the simulated time of empty-handed moves: the mocap arm touches
+        # nothing, so the physics would only idle while it travels. Moves holding the rope always run.
+        self.instant_free_moves = instant_free_moves
+        self._grasps = [e for e in range(world.model.neq) if world.model.equality(e).name.startswith(f"grasp{agent}_")]
         self._T = np.eye(4)
         self._T[:3, :3] = np.diag([1.0, -1.0, -1.0])  # tool down
         self._T[:3, 3] = start_xyz
-        q = ur5e.inverse(self._T, HOME_Q, _tcp_offset())
+        q = _start_joints(tuple(float(v) for v in start_xyz))
         if q is None:
             raise ValueError(f"the fake arm cannot start at {start_xyz}: no joint solution")
-        self.q = q
+        self.q = q.copy()
         self.gripper_opening = 0.085
         self.motions: list[tuple[float, float, bool]] = []  # (start, end, aborted), sim time: the truth tests check
         self.world.pose_arm(agent, self.q, self.gripper_opening)
@@ -112,6 +129,11 @@ class FakeArm(Arm):
 
         if self._should_abort():  # never start a motion while the watch condition holds
             raise MotionAborted("motion not started: the watch condition holds")
+        if self.instant_free_moves and not self.world.data.eq_active[self._grasps].any():
+            self.motions.append((t0, t0, False))
+            self._T, self.q = T_goal.copy(), q_goal
+            self.world.pose_arm(self.agent, self.q, self.gripper_opening)
+            return
         elapsed = 0.0
         while elapsed < duration - 1e-9:
             chunk = min(ABORT_POLL_PERIOD, duration - elapsed)

@@ -1,0 +1,119 @@
+"""One data-generation scene: a single agent, its rope and the box, drawn per seed, in the MuJoCo world.
+
+The paper (Section III-G) generates its data with one robot and frequent resets, the box at random
+distant positions and the environment randomised. Ours: the agent stands at the origin facing +x; the
+box lies 1.0-4.0 m away within 30 degrees of the camera's axis (inside its view, see
+sim_fakes/scenario.py); box dimensions and rope length in the paper's ranges (Section V); the rope
+runs from the box's rim to a free end inside the arm's reach with at least 0.15 m of slack (so a long
+rope to a near box lies in waves); the look is randomised by sim_fakes/appearance.py.
+
+Data generation is simulation by nature, so this module, like the --fake factory in app/rig.py, is
+one of the few places app/ reaches into sim_fakes/ (imported when a scene is built, not before).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.hardware.interfaces import Arm, Clock, Gripper, RGBDCamera
+from app.hardware.motion_guard import MotionGuard
+from app.settings import Settings
+from calibration.agent_calibration import AgentCalibration
+
+BOX_DISTANCE_RANGE = (1.0, 4.0)  # from the agent's base (m)
+BOX_BEARING = np.radians(30.0)  # off the camera's axis; the view's half angle is about 43 degrees
+ROPE_END_AHEAD = (0.35, 0.70)  # the rope's free end, ahead of the base (m) ...
+ROPE_END_LATERAL = 0.30  # ... and to either side
+ROPE_END_MAX_RADIUS = 0.75  # inside the reach (0.85 m less a margin)
+MIN_SLACK = 0.15  # rope length beyond the straight box-to-end distance (m)
+
+SETTLE_CHUNK = 0.1  # s of physics between stillness checks
+SETTLE_MIN, SETTLE_MAX = 0.2, 2.0  # s
+STILL_SPEED = 0.02  # m/s or rad/s: every degree of freedom slower than this counts as at rest
+
+
+def draw_datagen_scenario(seed: int, max_tries: int = 1000):
+    """A single-agent scenario; the same seed always gives the same scenario."""
+    from sim_fakes.scenario import (
+        BOX_DEPTH_RANGE, BOX_HEIGHT_RANGE, BOX_WIDTH_RANGE, ROPE_LENGTH_RANGE, AgentPlacement, Scenario,
+    )
+
+    rng = np.random.default_rng([seed, 0xDA7A])
+    for _ in range(max_tries):
+        rope = rng.uniform(*ROPE_LENGTH_RANGE)
+        distance, bearing = rng.uniform(*BOX_DISTANCE_RANGE), rng.uniform(-BOX_BEARING, BOX_BEARING)
+        box = distance * np.array([np.cos(bearing), np.sin(bearing)])
+        end = np.array([rng.uniform(*ROPE_END_AHEAD), rng.uniform(-ROPE_END_LATERAL, ROPE_END_LATERAL)])
+        # The box's near rim is at most 0.1 m from its centre: keep that much rope in hand for the tie.
+        if np.linalg.norm(end) > ROPE_END_MAX_RADIUS or np.linalg.norm(box - end) > rope - MIN_SLACK + 0.05:
+            continue
+        size = tuple(float(rng.uniform(*r)) for r in (BOX_DEPTH_RANGE, BOX_WIDTH_RANGE, BOX_HEIGHT_RANGE))
+        return Scenario(seed=seed, agents=(AgentPlacement(0.0, 0.0, 0.0),), box_size=size,
+                        box_xy=(float(box[0]), float(box[1])), rope_lengths=(float(rope),),
+                        rope_end_xy=((float(end[0]), float(end[1])),),
+                        target_xy=(float(box[0]), float(box[1])))  # unused: targets come in hindsight
+    raise RuntimeError(f"no data-generation scenario for seed {seed}")
+
+
+@dataclass
+class SimAgent:
+    """The world of one scene and the agent acting in it, through the same interfaces as the lab's."""
+
+    world: object  # sim_fakes.world.SimWorld
+    arm: Arm
+    gripper: Gripper
+    camera: RGBDCamera
+    clock: Clock
+    calibration: AgentCalibration
+    renderer: object  # mujoco.Renderer, closed with the scene
+
+    def box_indicator_true(self) -> np.ndarray:
+        """Where the position indicator really is (the top centre of the box), base frame."""
+        from app.perception.geometry import transform
+
+        world = self.world
+        p = world.data.geom_xpos[world.model.geom("indicator").id]
+        return transform(np.linalg.inv(world.T_world_base[0]), p[None])[0]
+
+    def settle(self) -> float:
+        """Step until everything is at rest (at least SETTLE_MIN, at most SETTLE_MAX s); the time taken.
+        A fixed wait would mostly simulate a box that has already stopped."""
+        world, t0 = self.world, self.world.time
+        world.step(SETTLE_MIN)
+        while world.time - t0 < SETTLE_MAX - 1e-9 and np.abs(world.data.qvel).max() > STILL_SPEED:
+            world.step(SETTLE_CHUNK)
+        return world.time - t0
+
+    def close(self) -> None:
+        self.renderer.close()
+
+
+def build_scene(seed: int, settings: Settings, image_size: tuple[int, int]) -> SimAgent:
+    """The world of scene `seed` with its randomised look, at rest, the arm out of the camera's view.
+
+    Empty-handed arm moves take no simulated time (FakeArm's instant_free_moves): the arm is mocap
+    and touches nothing, so only moves that hold the rope need physics.
+    """
+    import mujoco
+
+    from sim_fakes.appearance import draw_appearance
+    from sim_fakes.arm import FakeArm
+    from sim_fakes.camera import FakeRGBDCamera
+    from sim_fakes.clock import SimClock
+    from sim_fakes.gripper import FakeGripper
+    from sim_fakes.world import SimWorld, T_base_camera
+
+    appearance = draw_appearance(seed)
+    world = SimWorld(draw_datagen_scenario(seed), appearance=appearance)
+    width, height = image_size
+    renderer = mujoco.Renderer(world.model, height, width)
+    guard = MotionGuard(settings.workspace, settings.max_speed, settings.max_acceleration)
+    arm = FakeArm(world, 0, guard, settings.retreat_xyz, instant_free_moves=True)
+    agent = SimAgent(world=world, arm=arm, gripper=FakeGripper(world, arm),
+                     camera=FakeRGBDCamera(world, renderer, 0, seed=seed, appearance=appearance),
+                     clock=SimClock(world), calibration=AgentCalibration(T_base_camera(), world.T_world_base[0]),
+                     renderer=renderer)
+    agent.settle()  # the freshly laid rope
+    return agent
