@@ -179,6 +179,19 @@ def test_sampling_is_seedable(models_dir, observation, settings):
     assert len({tuple(np.round(p, 6)) for p in pulls_a}) > len(a.last_decision.agents)  # samples differ
 
 
+def test_an_episode_samples_the_same_after_other_episodes(models_dir, observation, settings):
+    fresh = make_policy("deri-igp-gip", settings, models_dir, seed=4)
+    used = make_policy("deri-igp-gip", settings, models_dir, seed=4)
+    used.begin_episode(None)
+    used.decide(observation)  # an earlier episode on the same worker
+    pulls = []
+    for policy in (fresh, used):
+        policy.begin_episode(None)
+        policy.decide(observation)
+        pulls.append(np.array([c.pull_base for c in policy.last_decision.candidates]))
+    np.testing.assert_array_equal(pulls[0], pulls[1])
+
+
 def test_deri_bot_pulls_the_held_end_without_gpn(models_dir, settings):
     from app.rig import RigRequest, open_episode
 

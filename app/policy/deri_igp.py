@@ -159,13 +159,23 @@ class DeRiIGP(Policy):
         self.settings = settings
         self.options = options
         self.rng = np.random.default_rng(options.seed)
+        self._episode_start = False
         self.pull_workspace: Workspace = settings.workspace.shrunk(settings.reach_margin)
         self.last_decision: Decision | None = None
 
     # -- the decision -----------------------------------------------------------------------------
 
+    def begin_episode(self, truth) -> None:
+        self._episode_start = True
+
     def decide(self, obs: Observation) -> IGPAction | None:
         self.last_decision = None
+        if self._episode_start and self.options.seed is not None:
+            # Each episode's samples come from the seed and its target alone, not from the episodes the
+            # same evaluation worker happened to run before.
+            target = np.asarray(obs.target_world, dtype=np.float64)
+            self.rng = np.random.default_rng([self.options.seed, *np.frombuffer(target.tobytes(), np.uint32)])
+        self._episode_start = False
         estimated = obs.box_world is None
         if estimated:  # beyond the cameras' depth range (distant acquisition): the rope leads to the box
             box = far_rope_end(obs)
