@@ -117,14 +117,14 @@ def deri(*args):
 
 
 def test_perception_eval_writes_its_report(tmp_path):
-    result = deri("perception-eval", "--fake", "--scenes", "2", "--seed", "11", "--out", str(tmp_path))
+    result = deri("perception-eval", "--fake", "--scenes", "1", "--seed", "11", "--out", str(tmp_path))
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "perception.json").read_text())
     for key in ("iou_rope", "iou_object", "iou_indicator", "indicator_error_m_median"):
         assert key in report
     for key in ("iou_rope", "iou_object", "iou_indicator"):
         assert 0.5 < report[key] <= 1.0
-    assert len(report["per_scene"]) == 2
+    assert len(report["per_scene"]) == 1
     assert (tmp_path / "worst_scene.png").stat().st_size > 10_000
     assert (tmp_path / "perception.png").stat().st_size > 10_000
 

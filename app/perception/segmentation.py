@@ -86,8 +86,12 @@ def segment(frame: Frame, thresholds: ColourThresholds, calibration: AgentCalibr
     """
     hsv = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2HSV)
     chroma = _chroma(hsv)
-    masks = {ROPE: thresholds.rope.mask(hsv, chroma), OBJECT: thresholds.object.mask(hsv, chroma),
-             INDICATOR: thresholds.indicator.mask(hsv, chroma)}
+    # The rope's chroma from a lightly blurred frame: the camera's per-pixel noise makes a dark floor
+    # look saturated here and there, rarely over three pixels at once, and depth cannot tell a rope
+    # from the floor; a thin rope's blend with the floor stays colourful. The box and indicator have
+    # depth to check them, and the small indicator would blur into the box.
+    masks = {ROPE: thresholds.rope.mask(hsv, _chroma_of(cv2.GaussianBlur(frame.rgb, (3, 3), 0))),
+             OBJECT: thresholds.object.mask(hsv, chroma), INDICATOR: thresholds.indicator.mask(hsv, chroma)}
     height = None
     if calibration is not None:
         if cv2.countNonZero(cv2.compare(frame.depth_m, 0.0, cv2.CMP_GT)) == 0:
@@ -119,6 +123,11 @@ def _chroma(hsv: np.ndarray) -> np.ndarray:
     """max(R, G, B) - min(R, G, B) of every pixel, from its saturation and value."""
     s, v = cv2.extractChannel(hsv, 1), cv2.extractChannel(hsv, 2)
     return cv2.multiply(s, v, scale=1.0 / 255.0)
+
+
+def _chroma_of(rgb: np.ndarray) -> np.ndarray:
+    r, g, b = cv2.split(rgb)
+    return cv2.subtract(cv2.max(cv2.max(r, g), b), cv2.min(cv2.min(r, g), b))
 
 
 def hand_mask(frame: Frame, thresholds: ColourThresholds) -> np.ndarray:
