@@ -80,8 +80,10 @@ def run_job(job: EpisodeJob) -> dict:
                          rope_attached=method.rope_attached)
     start = time.monotonic()
     record = {"method": job.method, "task": job.task, "index": job.index, "seed": job.seed, "config": job.config}
+    events = folder / f"events_{job.seed:05d}.jsonl"
+    events.unlink(missing_ok=True)  # an episode cut short before starts afresh
     try:
-        with EventLog(folder / f"events_{job.seed:05d}.jsonl") as log, open_episode(request, settings, job.seed) as rig:
+        with EventLog(events) as log, open_episode(request, settings, job.seed) as rig:
             result = run_episode(rig, _policies[job.method], settings, job.seed, log,
                                  box_may_be_unseen=task.box_may_be_unseen)
         record.update(success=result.success, shortest_offset=result.shortest_offset,
