@@ -26,7 +26,8 @@ from calibration.charuco import FLOOR_BOARD, FLOOR_UPSCALE, GRIPPER_BOARD, draw_
 from calibration.colours import fit_thresholds, overlay
 from calibration.devices import CalibrationDevices
 from calibration.ground import fit_ground, plane_tilt_deg
-from calibration.handeye import MAX_RESIDUAL_DEG, MAX_RESIDUAL_MM, choose_poses, solve_hand_eye
+from calibration.handeye import (MAX_RESIDUAL_DEG, MAX_RESIDUAL_MM, MIN_GOOD_POSES, choose_poses,
+                                 rotation_angle_deg, solve_hand_eye)
 from calibration.reach import check_reach
 from calibration.world_frame import base_in_world
 
@@ -192,7 +193,12 @@ class Wizard:
                         if best is None or seen.n_corners > best[1].n_corners:
                             best = (frame, seen)
                     bar.advance(task)
-            result = solve_hand_eye(tcp, boards, frame.intrinsics.matrix())
+            agent.arm.move_linear(start, CALIBRATION_SPEED)  # back where the person put it
+            if len(boards) < MIN_GOOD_POSES:
+                raise UserError(f"{agent.name}: camera to base: only {len(boards)} of {len(poses)} poses saw the "
+                                f"board; at least {MIN_GOOD_POSES} are needed (does the board face the camera, "
+                                "is it lit, is it all in view?)")
+            result = solve_hand_eye(tcp, boards, best[0].intrinsics.matrix())
             preview = self._png(f"{agent.name}_handeye.png", draw_detection(*best))
             table = Table(title=f"{agent.name}: camera to base, {result.n_poses} of {len(poses)} poses")
             for col in ("pose", "corners", "mm", "deg"):
@@ -204,6 +210,11 @@ class Wizard:
             p = result.T_base_cam[:3, 3]
             self.io.say(f"camera at ({p[0]:.4f}, {p[1]:.4f}, {p[2]:.4f}) m in the base frame; reprojection "
                         f"{result.reprojection_px:.3f} px; preview: {preview}")
+            if self.devices.scene is not None:  # the fake rig knows the answer: say how close we came
+                truth = self.devices.scene.true_T_base_cam()
+                self.io.say(f"[sim] against the simulator's camera: "
+                            f"{1000 * np.linalg.norm(result.T_base_cam[:3, 3] - truth[:3, 3]):.2f} mm, "
+                            f"{rotation_angle_deg(result.T_base_cam[:3, :3].T @ truth[:3, :3]):.3f} deg off")
             if not result.acceptable():
                 raise UserError(f"{agent.name}: camera to base residual {result.residual_mm:.1f} mm / "
                                 f"{result.residual_deg:.2f} deg is above the limit {MAX_RESIDUAL_MM:g} mm / "
@@ -349,6 +360,14 @@ class Wizard:
                           "world": {"method": "floor ChArUco mat seen by every camera, corners cut with the "
                                               "ground plane", "n_corners": seen.n_corners, "rms_mm": rms_mm,
                                     "board": _board_json(FLOOR_BOARD)}})
+        if self.devices.scene is not None:
+            truth = [self.devices.scene.true_T_world_base(i) for i in range(len(agents))]
+            found = [np.array(part["T_world_base"]) for part in parts]
+            for i in range(1, len(agents)):
+                rel, true_rel = np.linalg.inv(found[0]) @ found[i], np.linalg.inv(truth[0]) @ truth[i]
+                lines.append(f"[sim] {agents[i].name} seen from {agents[0].name}, against the simulator: "
+                             f"{1000 * np.linalg.norm(rel[:3, 3] - true_rel[:3, 3]):.2f} mm, "
+                             f"{rotation_angle_deg(rel[:3, :3].T @ true_rel[:3, :3]):.3f} deg off")
         self.io.panel("shared world frame", "\n".join(lines))
         return parts
 

@@ -108,7 +108,7 @@ def test_board_not_found_skips_the_pose_and_fails_below_the_minimum(settings, tm
     try:
         model = devices.scene.world.model
         model.mat_rgba[model.material("gripper_board").id] = (0, 0, 0, 0)  # the plate is not there
-        with pytest.raises(UserError, match=r"only 0 poses saw the board; at least 6 are needed"):
+        with pytest.raises(UserError, match=r"only 0 of 15 poses saw the board; at least 6 are needed"):
             Wizard(devices, settings, tmp_path, io).run(["handeye"])
     finally:
         devices.close()
@@ -281,3 +281,16 @@ def test_bad_files_and_flags_give_one_line(tmp_path):
         assert result.returncode == 1, (args, result.stderr)
         lines = result.stderr.strip().splitlines()
         assert len(lines) == 1 and words in lines[0], (args, result.stderr)
+
+
+def test_lab_path_connects_the_arm_then_says_in_one_line_what_is_missing():
+    """`--robot ur5e --camera d455` runs the same wizard; here against the UR emulator and with no D455
+    on this machine: the arm is reached and released, nothing moves, and one line names the camera."""
+    from sim_fakes.ur_controller_process import EmulatorProcess
+
+    with EmulatorProcess() as robot:
+        result = deri("calibrate", "--robot", "ur5e", "--camera", "d455", "--host", robot.host, "--yes")
+        assert robot.state()["last_move"] is None
+    assert result.returncode == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "RealSense" in lines[0], result.stderr
