@@ -38,6 +38,9 @@ ABOVE_FRACTION = 0.5  # of a region's depth pixels
 # cameras noisier than the datasheet; no depth beyond its range.
 D455_BASELINE_M, D455_SUBPIXEL, D455_MAX_RANGE_M = 0.095, 0.08, 6.0
 STEREO_MARGIN = 2.0
+FLOOR_LEVEL_M = 0.008
+FLOOR_COLOUR_PIXELS = 150  # box-coloured pixels at floor level: the floor shows the box's colour
+STRONG_SATURATION = 120  # the box's own pixels are well above this; its outline and such floors below
 SIDE_MARGIN_PX = 4
 DARK_VALUE = 60  # below this (of 255) a pixel's hue is mostly the camera's noise
 MIN_WINDOW_DEPTH = 5  # valid depth pixels of 25 before a window's height counts as evidence
@@ -108,6 +111,7 @@ def segment(frame: Frame, thresholds: ColourThresholds, calibration: AgentCalibr
             undecided[label] = height.within_range(undecided[label])
     box = kept[OBJECT] | _touching(undecided[OBJECT], near_box)
     if height is not None:
+        box = _without_faint_floor(box, masks[OBJECT], hsv, height)
         box |= _shadowed_sides(box, hsv, height, masks)
     # The indicator lies on the box's top, inside its outline: it always touches box pixels.
     on_box = cv2.dilate(box.view(np.uint8), np.ones((5, 5), np.uint8)).view(bool)
@@ -263,6 +267,23 @@ def pixels(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(rows, columns) of a mask's pixels: np.nonzero's answer, an order of magnitude faster."""
     flat = np.flatnonzero(mask)
     return flat // mask.shape[1], flat % mask.shape[1]
+
+
+def _without_faint_floor(box: np.ndarray, colour: np.ndarray, hsv: np.ndarray, height: "_HeightAboveGround"):
+    """Where the floor itself shows the box's colour (many box-coloured pixels at ground level), the
+    floor next to the box joins the box's region; then the box's faintly coloured pixels count only
+    where they stand above the ground, its strongly coloured ones by their colour."""
+    v, u = pixels(colour)
+    h = height.at(v, u)
+    if np.count_nonzero(np.abs(h[np.isfinite(h)]) < FLOOR_LEVEL_M) < FLOOR_COLOUR_PIXELS:
+        return box
+    bv, bu = pixels(box & (hsv[..., 1] < STRONG_SATURATION))
+    hb = height.at(bv, bu)
+    standing = np.isfinite(hb)
+    standing[standing] = hb[standing] >= np.maximum(OBJECT_MIN_HEIGHT, 2.0 * height.sigma_at(bv[standing], bu[standing]))
+    out = box.copy()
+    out[bv[~standing], bu[~standing]] = False
+    return _big_regions(out, MIN_REGION_PIXELS[OBJECT])
 
 
 def _shadowed_sides(box: np.ndarray, hsv: np.ndarray, height: "_HeightAboveGround", masks: dict) -> np.ndarray:
