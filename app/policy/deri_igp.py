@@ -95,6 +95,20 @@ class Candidate:
     score: float  # predicted box-target distance the selection compares; inf: not in the running
 
 
+@dataclass
+class _Proposal:
+    """One agent's part of a decision while it is being made."""
+
+    index: int
+    agent: AgentObservation
+    maps: AgentMaps
+    subgoal: Subgoal
+    probabilities: np.ndarray | None = None
+    grasp_pixel: np.ndarray | None = None
+    grasp: np.ndarray | None = None
+    start: np.ndarray | None = None
+
+
 @dataclass(frozen=True)
 class AgentDecision:
     """What one agent's proposals were made from (for the decision's PNG and the log)."""
@@ -186,25 +200,25 @@ class DeRiIGP(Policy):
         if not prepared:
             return None
         self._choose_grasps(prepared)
-        prepared = [p for p in prepared if p["grasp_pixel"] is not None]
+        prepared = [p for p in prepared if p.grasp_pixel is not None]
         if not prepared:
             return None
         pulls = self.models.pull_points(encoding.ppn_input(
-            np.stack([p["maps"].depth for p in prepared]), np.stack([p["maps"].labels for p in prepared]),
-            np.stack([p["grasp_pixel"] for p in prepared]), np.stack([p["maps"].srpm for p in prepared])))
+            np.stack([p.maps.depth for p in prepared]), np.stack([p.maps.labels for p in prepared]),
+            np.stack([p.grasp_pixel for p in prepared]), np.stack([p.maps.srpm for p in prepared])))
         rows = []  # (prepared entry, pull point, proposed)
         agents = []
         for p, eta in zip(prepared, pulls):
-            points, dropped = self._pull_candidates(p["start"], eta)
+            points, dropped = self._pull_candidates(p.start, eta)
             rows += [(p, q, proposed) for q, proposed in points]
-            agents.append(AgentDecision(p["index"], p["maps"], p["subgoal"], p["probabilities"], p["grasp_pixel"],
-                                        p["grasp"], np.asarray(eta, dtype=float), dropped))
+            agents.append(AgentDecision(p.index, p.maps, p.subgoal, p.probabilities, p.grasp_pixel,
+                                        p.grasp, np.asarray(eta, dtype=float), dropped))
         if not rows:
             return None
         maps = self.models.outcome_maps(encoding.dpn_input(
-            np.stack([p["maps"].depth for p, _, _ in rows]), np.stack([p["maps"].labels for p, _, _ in rows]),
-            np.stack([p["grasp_pixel"] for p, _, _ in rows]), np.stack([q for _, q, _ in rows]),
-            [p["maps"].window for p, _, _ in rows]))
+            np.stack([p.maps.depth for p, _, _ in rows]), np.stack([p.maps.labels for p, _, _ in rows]),
+            np.stack([p.grasp_pixel for p, _, _ in rows]), np.stack([q for _, q, _ in rows]),
+            [p.maps.window for p, _, _ in rows]))
         candidates, on_region = self._score(rows, maps, obs)
         chosen = int(np.argmin([c.score for c in candidates]))
         self.last_decision = Decision(self.name, agents, candidates, maps, chosen, np.asarray(obs.box_world, float),
@@ -217,7 +231,7 @@ class DeRiIGP(Policy):
 
     # -- per agent: subgoal and maps --------------------------------------------------------------
 
-    def _prepare(self, index: int, agent: AgentObservation, obs: Observation) -> dict | None:
+    def _prepare(self, index: int, agent: AgentObservation, obs: Observation) -> _Proposal | None:
         if agent.frame is None or agent.labels is None or agent.calibration is None:
             raise ValueError("the learned policy needs every agent's frame, labels and calibration in the "
                              "observation (app/episode.py observe() puts them there)")
@@ -229,45 +243,44 @@ class DeRiIGP(Policy):
         subgoal = plan(self.options.planner, SRPMWindow(box_base[:2], self.config), target_base, self.config.reach_m)
         maps = make_maps(agent.frame, agent.labels, agent.calibration, box_base, subgoal.point, self.config)
         maps = replace(maps, srpm=maps.srpm * subgoal.mask)
-        entry = {"index": index, "agent": agent, "maps": maps, "subgoal": subgoal, "probabilities": None,
-                 "grasp_pixel": None, "grasp": None, "start": None}
+        proposal = _Proposal(index, agent, maps, subgoal)
         if held:
-            pixel = self._held_end_pixel(agent, maps)
-            if pixel is None:
+            proposal.grasp_pixel = self._held_end_pixel(agent, maps)
+            if proposal.grasp_pixel is None:
                 return None
-            entry.update(grasp_pixel=pixel, start=np.asarray(agent.tcp_base, dtype=float))
-        return entry
+            proposal.start = np.asarray(agent.tcp_base, dtype=float)
+        return proposal
 
     # -- grasps -----------------------------------------------------------------------------------
 
-    def _choose_grasps(self, prepared: list[dict]) -> None:
+    def _choose_grasps(self, prepared: list[_Proposal]) -> None:
         if self.options.grasp == "held":
             return
         probabilities = None
         if self.options.grasp == "gpn":
-            m = [p["maps"] for p in prepared]
+            m = [p.maps for p in prepared]
             probabilities = self.models.grasp_probabilities(encoding.gpn_input(
                 np.stack([x.depth for x in m]), np.stack([x.labels for x in m]), np.stack([x.reach for x in m]),
                 np.stack([x.rpm for x in m])))
         for k, p in enumerate(prepared):
-            allowed = self._graspable(p["agent"], p["maps"])
+            allowed = self._graspable(p.agent, p.maps)
             if not allowed.any():
                 continue
             weights = allowed.astype(float)
             if probabilities is not None:
-                p["probabilities"] = probabilities[k]
+                p.probabilities = probabilities[k]
                 weighted = weights * probabilities[k]
                 if weighted.sum() > 0:  # else the net gives every allowed pixel zero: fall back to uniform
                     weights = weighted
             flat = self.rng.choice(weights.size, p=(weights / weights.sum()).ravel())
             rc = np.array(np.unravel_index(flat, weights.shape))
-            agent = p["agent"]
+            agent = p.agent
             ground = map_pixel_to_ground(rc[None], agent.frame.intrinsics, agent.calibration, self.config.size,
                                          labels_full=agent.labels, label=ROPE)[0]
             grasp = np.array([ground[0], ground[1], self.settings.grasp_height])
             if not self.settings.workspace.contains(grasp):  # snapping moved it a few cm out: bring it back
                 grasp = self.settings.workspace.project(grasp)
-            p.update(grasp_pixel=rc, grasp=grasp, start=grasp)
+            p.grasp_pixel, p.grasp, p.start = rc, grasp, grasp
 
     def _graspable(self, agent: AgentObservation, maps: AgentMaps) -> np.ndarray:
         """r == 1 cells whose ground point the workspace admits at the grasp height and above it, where
@@ -328,10 +341,10 @@ class DeRiIGP(Policy):
     # -- selection --------------------------------------------------------------------------------
 
     def _score(self, rows, maps: np.ndarray, obs: Observation) -> tuple[list[Candidate], bool]:
-        result = score_outcomes(maps, np.stack([p["subgoal"].mask for p, _, _ in rows]),
-                                [p["maps"].window for p, _, _ in rows], [p["agent"].T_world_base for p, _, _ in rows],
+        result = score_outcomes(maps, np.stack([p.subgoal.mask for p, _, _ in rows]),
+                                [p.maps.window for p, _, _ in rows], [p.agent.T_world_base for p, _, _ in rows],
                                 np.asarray(obs.target_world, dtype=float), np.asarray(obs.box_world, dtype=float))
-        candidates = [Candidate(p["index"], p["grasp"], p["grasp_pixel"], p["start"], q, proposed, result.rc[k],
+        candidates = [Candidate(p.index, p.grasp, p.grasp_pixel, p.start, q, proposed, result.rc[k],
                                 result.world[k], bool(result.in_region[k]), float(result.scores[k]))
                       for k, (p, q, proposed) in enumerate(rows)]
         return candidates, result.on_region
