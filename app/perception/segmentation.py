@@ -15,7 +15,7 @@ Regions without any depth (holes) keep their colour's verdict.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -25,6 +25,7 @@ from app.hardware.interfaces import Frame
 from calibration.agent_calibration import AgentCalibration
 
 OTHER, ROPE, OBJECT, INDICATOR = 0, 1, 2, 3
+GAUSS_3X3 = [(dv, du, (2 - abs(dv)) * (2 - abs(du))) for dv in (-1, 0, 1) for du in (-1, 0, 1)]  # sums to 16
 
 # Heights above the ground plane (m) that a region's depth pixels must mostly clear: half the box's
 # smallest height (0.05 m, paper Section V) for the box, which also has its low side pixels; most of
@@ -93,7 +94,8 @@ def segment(frame: Frame, thresholds: ColourThresholds, calibration: AgentCalibr
     # look saturated here and there, rarely over three pixels at once, and depth cannot tell a rope
     # from the floor; a thin rope's blend with the floor stays colourful. The box and indicator have
     # depth to check them, and the small indicator would blur into the box.
-    masks = {ROPE: thresholds.rope.mask(hsv, _chroma_of(cv2.GaussianBlur(frame.rgb, (3, 3), 0))),
+    rope = replace(thresholds.rope, chroma_min=0).mask(hsv)
+    masks = {ROPE: rope & _blurred_chroma_at_least(frame.rgb, rope, thresholds.rope.chroma_min),
              OBJECT: thresholds.object.mask(hsv, chroma), INDICATOR: thresholds.indicator.mask(hsv, chroma)}
     height = None
     if calibration is not None:
@@ -129,9 +131,18 @@ def _chroma(hsv: np.ndarray) -> np.ndarray:
     return cv2.multiply(s, v, scale=1.0 / 255.0)
 
 
-def _chroma_of(rgb: np.ndarray) -> np.ndarray:
-    r, g, b = cv2.split(rgb)
-    return cv2.subtract(cv2.max(cv2.max(r, g), b), cv2.min(cv2.min(r, g), b))
+def _blurred_chroma_at_least(rgb: np.ndarray, where: np.ndarray, chroma_min: int) -> np.ndarray:
+    """Of the pixels `where`, those whose colour averaged over 3 x 3 (weights 1-2-1 each way) has at
+    least chroma_min; computed at those pixels only, not over the frame."""
+    v, u = pixels(where)
+    height, width = where.shape
+    total = np.zeros((len(v), 3), dtype=np.int32)
+    for dv, du, weight in GAUSS_3X3:
+        total += weight * rgb[np.clip(v + dv, 0, height - 1), np.clip(u + du, 0, width - 1)].astype(np.int32)
+    keep = total.max(axis=1) - total.min(axis=1) >= 16 * chroma_min
+    out = np.zeros_like(where)
+    out[v[keep], u[keep]] = True
+    return out
 
 
 def hand_mask(frame: Frame, thresholds: ColourThresholds) -> np.ndarray:
@@ -166,12 +177,12 @@ class _HeightAboveGround:
         per_metre = a * (u - self.K.cx) / self.K.fx + b * (v - self.K.cy) / self.K.fy + c
         return np.abs(per_metre) * z**2 * (STEREO_MARGIN * D455_SUBPIXEL / (self.K.fx * D455_BASELINE_M))
 
-    def per_metre(self) -> np.ndarray:
-        """H x W height change per metre of depth along each pixel's ray."""
+    def per_metre(self, rows: slice = slice(None), cols: slice = slice(None)) -> np.ndarray:
+        """Height change per metre of depth along each pixel's ray, over the given window."""
         height, width = self.depth.shape
         a, b, c = self.n_cam
-        u = (np.arange(width, dtype=np.float32) - self.K.cx) / self.K.fx
-        v = (np.arange(height, dtype=np.float32) - self.K.cy) / self.K.fy
+        u = (np.arange(width, dtype=np.float32)[cols] - self.K.cx) / self.K.fx
+        v = (np.arange(height, dtype=np.float32)[rows] - self.K.cy) / self.K.fy
         return (a * u[None, :] + b * v[:, None] + c).astype(np.float32)
 
     def within_range(self, mask: np.ndarray) -> np.ndarray:
@@ -187,16 +198,23 @@ class _HeightAboveGround:
     def standing(self, within: np.ndarray, min_height: float) -> np.ndarray:
         """H x W: where the height averaged over the valid pixels of `within` in a 5 x 5 window clears
         both min_height and the average's own noise (a few far pixels at the range limit are no evidence)."""
-        per_metre = self.per_metre()
-        valid = ((self.depth > 0) & within).astype(np.float32)
-        h = (self.depth * per_metre + np.float32(self.offset)) * valid
-        count = cv2.boxFilter(valid, -1, (5, 5), normalize=False)
+        out = np.zeros_like(within)
+        v, u = pixels(within)
+        if len(v) == 0:
+            return out
+        rows = slice(max(v.min() - 2, 0), v.max() + 3)  # only around `within`: it is often small
+        cols = slice(max(u.min() - 2, 0), u.max() + 3)
+        depth = self.depth[rows, cols]
+        per_metre = self.per_metre(rows, cols)
+        valid = ((depth > 0) & within[rows, cols]).astype(np.float32)
+        h = (depth * per_metre + np.float32(self.offset)) * valid
+        count = np.maximum(cv2.boxFilter(valid, -1, (5, 5), normalize=False), 1.0)
         total = cv2.boxFilter(h, -1, (5, 5), normalize=False)
-        count = np.maximum(count, 1.0)
-        mean_depth = cv2.boxFilter(self.depth * valid, -1, (5, 5), normalize=False) / count
-        sigma_z = mean_depth**2 * (STEREO_MARGIN * D455_SUBPIXEL / (self.K.fx * D455_BASELINE_M))
+        mean_depth = cv2.boxFilter(depth * valid, -1, (5, 5), normalize=False) / count
+        sigma_z = mean_depth**2 * np.float32(STEREO_MARGIN * D455_SUBPIXEL / (self.K.fx * D455_BASELINE_M))
         sigma_h = np.abs(per_metre) * sigma_z / np.sqrt(count)
-        return (count >= MIN_WINDOW_DEPTH) & (total >= count * np.maximum(min_height, 3.0 * sigma_h))
+        out[rows, cols] = (count >= MIN_WINDOW_DEPTH) & (total >= count * np.maximum(np.float32(min_height), 3.0 * sigma_h))
+        return out
 
 
 def _check_regions(mask: np.ndarray, label: int, height: _HeightAboveGround | None) -> tuple[np.ndarray, np.ndarray]:
@@ -207,9 +225,7 @@ def _check_regions(mask: np.ndarray, label: int, height: _HeightAboveGround | No
     box standing on it: of such a region only the pixels whose local height (smoothed over 5 x 5, to
     beat the stereo noise) clears the minimum survive.
     """
-    count, regions = cv2.connectedComponents(mask.view(np.uint8), connectivity=8)
-    v, u = pixels(mask)
-    region = regions[v, u]
+    v, u, region, count = _regions(mask)
     big = np.bincount(region, minlength=count) >= MIN_REGION_PIXELS[label]
     big[0] = False
 
@@ -243,9 +259,7 @@ def _check_regions(mask: np.ndarray, label: int, height: _HeightAboveGround | No
 
 
 def _big_regions(mask: np.ndarray, min_pixels: int) -> np.ndarray:
-    count, regions = cv2.connectedComponents(mask.view(np.uint8), connectivity=8)
-    v, u = pixels(mask)
-    region = regions[v, u]
+    v, u, region, count = _regions(mask)
     big = np.bincount(region, minlength=count) >= min_pixels
     out = np.zeros_like(mask)
     pick = big[region]
@@ -254,13 +268,23 @@ def _big_regions(mask: np.ndarray, min_pixels: int) -> np.ndarray:
 
 
 def _largest_region(mask: np.ndarray) -> np.ndarray:
-    count, regions = cv2.connectedComponents(mask.view(np.uint8), connectivity=8)
-    v, u = pixels(mask)
-    region = regions[v, u]
+    v, u, region, count = _regions(mask)
     out = np.zeros_like(mask)
     pick = region == np.argmax(np.bincount(region, minlength=count)[1:]) + 1
     out[v[pick], u[pick]] = True
     return out
+
+
+def _regions(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """(rows, columns, region of each pixel, number of regions + 1) of the mask's 8-connected regions,
+    labelled inside the mask's bounding box only (most masks cover a small part of the frame)."""
+    v, u = pixels(mask)
+    if len(v) == 0:
+        return v, u, np.zeros(0, dtype=np.int32), 1
+    top, left = v.min(), u.min()
+    crop = np.ascontiguousarray(mask[top:v.max() + 1, left:u.max() + 1]).view(np.uint8)
+    count, regions = cv2.connectedComponents(crop, connectivity=8)
+    return v, u, regions[v - top, u - left], count
 
 
 def pixels(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -310,9 +334,7 @@ def _touching(mask: np.ndarray, near: np.ndarray) -> np.ndarray:
     """The connected regions of mask that overlap `near`."""
     if not mask.any():
         return mask
-    count, regions = cv2.connectedComponents(mask.view(np.uint8), connectivity=8)
-    v, u = pixels(mask)
-    region = regions[v, u]
+    v, u, region, count = _regions(mask)
     touch = np.bincount(region[near[v, u]], minlength=count) > 0
     out = np.zeros_like(mask)
     pick = touch[region]
