@@ -33,6 +33,7 @@ GOALS = {"iou_rope": 0.90, "iou_object": 0.95, "iou_indicator": 0.85}
 ERROR_GOAL_M, ERROR_RANGE_M = 0.01, 3.0  # box position error median, for boxes this near the camera
 OVERLAY = np.array([[0, 0, 0], [255, 140, 0], [0, 220, 60], [255, 0, 255]], dtype=np.uint8)
 RING = np.ones((3, 3), np.uint8)
+ZOOM = 4
 
 
 def iou(predicted: np.ndarray, truth: np.ndarray, label: int, strict: bool = False) -> float:
@@ -181,17 +182,31 @@ def _plot_scenes(per_scene: list[dict], views: list[ViewResult], path: Path) -> 
 
 
 def _plot_worst(scene, predicted: list[np.ndarray], path: Path) -> None:
-    """Per camera: the frame, the truth overlaid, the prediction overlaid, side by side."""
+    """Per camera: the frame, the truth overlaid, the segmentation overlaid; below them the same
+    around the box, four times enlarged (at 3-4 m the box is a few dozen pixels)."""
     rows = []
     for view, labels in zip(scene.views, predicted):
         rgb = view.frame.rgb
-        panels = [rgb, _overlay(rgb, view.labels), _overlay(rgb, labels)]
-        rows.append(np.hstack(panels))
+        rows.append(np.hstack([rgb, _overlay(rgb, view.labels), _overlay(rgb, labels)]))
+        window = _box_window(view.labels, rgb.shape[:2])
+        zoom = [cv2.resize(img[window], (rgb.shape[1], rgb.shape[0]), interpolation=cv2.INTER_NEAREST)
+                for img in (rgb, _overlay(rgb, view.labels), _overlay(rgb, labels))]
+        rows.append(np.hstack(zoom))
     image = np.vstack(rows)
-    for k, text in enumerate(("frame", "truth", "segmentation")):
-        cv2.putText(image, f"{text} (scene {scene.seed})" if k == 0 else text, (10 + k * rgb.shape[1], 24),
-                    cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 2)
+    width = scene.views[0].frame.rgb.shape[1]
+    for k, text in enumerate((f"frame (scene {scene.seed})", "truth", "segmentation")):
+        cv2.putText(image, text, (10 + k * width, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 2)
     cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+
+
+def _box_window(truth: np.ndarray, shape: tuple[int, int]) -> tuple[slice, slice]:
+    """A quarter-size window (rows, columns) centred on the box, inside the image."""
+    height, width = shape[0] // ZOOM, shape[1] // ZOOM
+    v, u = np.nonzero(truth >= OBJECT)
+    cv_, cu = (int(v.mean()), int(u.mean())) if len(v) else (shape[0] // 2, shape[1] // 2)
+    top = int(np.clip(cv_ - height // 2, 0, shape[0] - height))
+    left = int(np.clip(cu - width // 2, 0, shape[1] - width))
+    return slice(top, top + height), slice(left, left + width)
 
 
 def _overlay(rgb: np.ndarray, labels: np.ndarray) -> np.ndarray:
