@@ -27,7 +27,7 @@ from app.hardware.motion_guard import PoseRefused
 from app.igp import execute_igp, retreat
 from app.perception.maps import AgentMaps, make_maps
 from app.perception.segmentation import segment
-from app.perception.state import perceive
+from app.perception.state import box_position
 from app.policy.types import IGPAction
 
 MOVED_M = 0.05  # a true box displacement above this counts as "moved" in the statistics
@@ -44,8 +44,8 @@ class Look:
 
 def look(agent: SimAgent, config: GenerationConfig) -> Look:
     frame = agent.camera.read()
-    labels = segment(frame, config.thresholds, agent.calibration)
-    box = perceive(frame, agent.calibration, config.thresholds).box_base
+    labels = segment(frame, config.thresholds, agent.calibration)  # as perceive() does it, once
+    box, _ = box_position(frame, labels, agent.calibration)
     maps = None
     if box is not None:  # the target is filled in by the reader, in hindsight: here only d, s, r count
         maps = make_maps(frame, labels, agent.calibration, box, box[:2], config.map_config)

@@ -123,7 +123,7 @@ def test_merging_the_shards_of_two_machines(full_run, second_half, tmp_path):
 
 def test_a_killed_run_resumes_and_a_larger_one_extends(tmp_path):
     out = tmp_path / "data"
-    args = ["datagen", "--out", str(out), "--instances", "12", "--shard-size", "4", "--actions-per-scene", "3",
+    args = ["datagen", "--out", str(out), "--instances", "9", "--shard-size", "3", "--actions-per-scene", "3",
             "--seed", "7"]
     proc = subprocess.Popen([*DERI, *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -149,9 +149,9 @@ def test_a_killed_run_resumes_and_a_larger_one_extends(tmp_path):
         assert (out / after[i]["file"]).stat().st_mtime_ns == stamp and after[i]["sha256"] == kept[i]["sha256"]
 
     # More instances of the same config extend the dataset with shard 3 only.
-    report = generate(out, 16, GenerationConfig(seed=7, shard_size=4, actions_per_scene=3), console=QUIET)
+    report = generate(out, 12, GenerationConfig(seed=7, shard_size=3, actions_per_scene=3), console=QUIET)
     assert report.skipped_shards == 3 and report.generated_shards == 1
-    assert sorted(_shards(out)) == [0, 1, 2, 3] and read_manifest(out)["instances_planned"] == 16
+    assert sorted(_shards(out)) == [0, 1, 2, 3] and read_manifest(out)["instances_planned"] == 12
     assert (out / "overview.png").stat().st_size > 10_000  # from the CLI run
 
 
