@@ -138,8 +138,9 @@ def _print_table(report: dict) -> None:
         table.add_row(key, _fmt(value), _fmt(report[f"{key}_strict"]), f">= {goal:.2f}",
                       "yes" if value is not None and value >= goal else "no")
     err = report["indicator_error_m_median"]
+    met = "yes" if err is not None and err <= ERROR_GOAL_M else "no"
     table.add_row(f"box error median (<= {ERROR_RANGE_M:.0f} m, {report['indicator_cameras_within_range']} cams)",
-                  _fmt(err, 4), "", f"<= {ERROR_GOAL_M:.2f} m", "yes" if err is not None and err <= ERROR_GOAL_M else "no")
+                  _fmt(err, 4), "", f"<= {ERROR_GOAL_M:.2f} m", met)
     table.add_row("box error median (all ranges)", _fmt(report["indicator_error_m_median_all_ranges"], 4), "", "", "")
     table.add_row("box not found (cameras)", str(report["indicator_not_found"]), "", "", "")
     console.print(table)

@@ -213,7 +213,8 @@ class _HeightAboveGround:
         mean_depth = cv2.boxFilter(depth * valid, -1, (5, 5), normalize=False) / count
         sigma_z = mean_depth**2 * np.float32(STEREO_MARGIN * D455_SUBPIXEL / (self.K.fx * D455_BASELINE_M))
         sigma_h = np.abs(per_metre) * sigma_z / np.sqrt(count)
-        out[rows, cols] = (count >= MIN_WINDOW_DEPTH) & (total >= count * np.maximum(np.float32(min_height), 3.0 * sigma_h))
+        needed = np.maximum(np.float32(min_height), 3.0 * sigma_h)
+        out[rows, cols] = (count >= MIN_WINDOW_DEPTH) & (total >= count * needed)
         return out
 
 
@@ -267,9 +268,12 @@ def _big_regions(mask: np.ndarray, min_pixels: int) -> np.ndarray:
     return out
 
 
-def _largest_region(mask: np.ndarray) -> np.ndarray:
+def largest_region(mask: np.ndarray) -> np.ndarray:
+    """The mask's biggest 8-connected region (an empty mask stays empty)."""
     v, u, region, count = _regions(mask)
     out = np.zeros_like(mask)
+    if len(v) == 0:
+        return out
     pick = region == np.argmax(np.bincount(region, minlength=count)[1:]) + 1
     out[v[pick], u[pick]] = True
     return out
@@ -304,7 +308,8 @@ def _without_faint_floor(box: np.ndarray, colour: np.ndarray, hsv: np.ndarray, h
     bv, bu = pixels(box & (hsv[..., 1] < STRONG_SATURATION))
     hb = height.at(bv, bu)
     standing = np.isfinite(hb)
-    standing[standing] = hb[standing] >= np.maximum(OBJECT_MIN_HEIGHT, 2.0 * height.sigma_at(bv[standing], bu[standing]))
+    noise = height.sigma_at(bv[standing], bu[standing])
+    standing[standing] = hb[standing] >= np.maximum(OBJECT_MIN_HEIGHT, 2.0 * noise)
     out = box.copy()
     out[bv[~standing], bu[~standing]] = False
     return _big_regions(out, MIN_REGION_PIXELS[OBJECT])
@@ -315,7 +320,7 @@ def _shadowed_sides(box: np.ndarray, hsv: np.ndarray, height: "_HeightAboveGroun
     the camera's noise): next to the box found by colour, dark pixels standing above the ground are box."""
     if not box.any():
         return box
-    v, u = pixels(_largest_region(box))
+    v, u = pixels(largest_region(box))
     top, bottom = max(v.min() - SIDE_MARGIN_PX, 0), v.max() + SIDE_MARGIN_PX + 1
     left, right = max(u.min() - SIDE_MARGIN_PX, 0), u.max() + SIDE_MARGIN_PX + 1
     win = (slice(top, bottom), slice(left, right))

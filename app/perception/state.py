@@ -9,7 +9,7 @@ import numpy as np
 
 from app.hardware.interfaces import Frame
 from app.perception import geometry
-from app.perception.segmentation import INDICATOR, OBJECT, ROPE, ColourThresholds, segment
+from app.perception.segmentation import INDICATOR, OBJECT, ROPE, ColourThresholds, largest_region, pixels, segment
 from calibration.agent_calibration import AgentCalibration
 
 MIN_ROPE_PIXELS = 30  # fewer than this and the rope counts as out of view
@@ -17,6 +17,7 @@ MIN_BOX_PIXELS = 6
 MIN_INDICATOR_PIXELS = 2
 INDICATOR_THICKNESS_M = 0.004  # the marker disc stands this far above the box top (the fake's is 4 mm)
 TOP_FACE_WINDOW_M = 0.02  # box pixels within this of the indicator's height belong to its top face
+AROUND_PX = 4  # how far around the indicator to look for the box top
 ROPE_STRIDE = 2  # every second rope pixel in each direction is plenty for the rope's shape
 
 
@@ -46,12 +47,13 @@ def perceive(frame: Frame, calibration: AgentCalibration, thresholds: ColourThre
 def box_position(frame: Frame, labels: np.ndarray, calibration: AgentCalibration):
     """(position in the base frame, pixels used): the indicator's top centre, or the centre of the
     box's visible top when the indicator is hidden; (None, 0) when neither is seen."""
-    indicator = _largest_region(labels == INDICATOR)
-    if indicator.sum() >= MIN_INDICATOR_PIXELS:
-        found = _indicator_position(frame, labels, indicator, calibration)
+    indicator = largest_region(labels == INDICATOR)
+    iv, iu = pixels(indicator)
+    if len(iv) >= MIN_INDICATOR_PIXELS:
+        found = _indicator_position(frame, labels, iv, iu, calibration)
         if found is not None:
-            return found, int(indicator.sum())
-    v, u = np.nonzero((labels == OBJECT) & (frame.depth_m > 0))
+            return found, len(iv)
+    v, u = pixels((labels == OBJECT) & (frame.depth_m > 0))
     if len(u) >= MIN_BOX_PIXELS:
         pts = _base_points(frame, v, u, calibration)
         pts = pts[pts[:, 2] >= np.percentile(pts[:, 2], 70)]  # the top face is what sits highest
@@ -59,27 +61,33 @@ def box_position(frame: Frame, labels: np.ndarray, calibration: AgentCalibration
     return None, 0
 
 
-def _indicator_position(frame: Frame, labels: np.ndarray, indicator: np.ndarray, calibration: AgentCalibration):
+def _indicator_position(frame: Frame, labels: np.ndarray, iv: np.ndarray, iu: np.ndarray,
+                        calibration: AgentCalibration):
     """Where the ray through the indicator's pixel centroid meets the indicator's plane.
 
     At 3 m the indicator is a dozen pixels whose depths scatter by about 2 cm each, so their mean
     point is poor; its outline's centroid is good to a fraction of a pixel, and the height of its
     plane comes from many more pixels: the indicator's own and the box top's around it.
     """
-    v, u = np.nonzero(indicator & (frame.depth_m > 0))
-    if len(v) == 0:
+    with_depth = frame.depth_m[iv, iu] > 0
+    if not with_depth.any():
         return None
     n, d = calibration.ground_plane[:3], calibration.ground_plane[3]
-    heights = _base_points(frame, v, u, calibration) @ n + d
+    heights = _base_points(frame, iv[with_depth], iu[with_depth], calibration) @ n + d
     rough = float(np.median(heights))
-    around = cv2.dilate(indicator.view(np.uint8), np.ones((9, 9), np.uint8)).view(bool)
-    rv, ru = np.nonzero(around & (labels == OBJECT) & (frame.depth_m > 0))
-    top = _base_points(frame, rv, ru, calibration) @ n + d + INDICATOR_THICKNESS_M
+    # The box top around it: object pixels with depth within a few pixels of the indicator.
+    r = AROUND_PX
+    rows = slice(max(iv.min() - r, 0), iv.max() + r + 1)
+    cols = slice(max(iu.min() - r, 0), iu.max() + r + 1)
+    near = np.zeros(labels[rows, cols].shape, dtype=np.uint8)
+    near[iv - rows.start, iu - cols.start] = 1
+    near = cv2.dilate(near, np.ones((2 * r + 1, 2 * r + 1), np.uint8)).view(bool)
+    rv, ru = pixels(near & (labels[rows, cols] == OBJECT) & (frame.depth_m[rows, cols] > 0))
+    top = _base_points(frame, rv + rows.start, ru + cols.start, calibration) @ n + d + INDICATOR_THICKNESS_M
     top = top[np.abs(top - rough) < TOP_FACE_WINDOW_M]  # the box top, not its sides
     height = float(np.median(np.concatenate([heights, top])))
-    cv_, cu = np.nonzero(indicator)
     K, T = frame.intrinsics, calibration.T_base_cam
-    ray = T[:3, :3] @ np.array([(cu.mean() - K.cx) / K.fx, (cv_.mean() - K.cy) / K.fy, 1.0])
+    ray = T[:3, :3] @ np.array([(iu.mean() - K.cx) / K.fx, (iv.mean() - K.cy) / K.fy, 1.0])
     along = n @ ray
     if along >= -1e-9:  # a ray that never comes down to that plane
         return None
@@ -89,10 +97,3 @@ def _indicator_position(frame: Frame, labels: np.ndarray, indicator: np.ndarray,
 def _base_points(frame: Frame, v: np.ndarray, u: np.ndarray, calibration: AgentCalibration) -> np.ndarray:
     pts_cam = geometry.deproject(u.astype(float), v.astype(float), frame.depth_m[v, u], frame.intrinsics)
     return geometry.transform(calibration.T_base_cam, pts_cam)
-
-
-def _largest_region(mask: np.ndarray) -> np.ndarray:
-    count, regions, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8)
-    if count <= 1:
-        return np.zeros_like(mask)
-    return regions == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
