@@ -62,17 +62,17 @@ def calibrate(
         devices.close()
     for path in paths:
         console.print(f"wrote {path}")
-        if all(files_complete(path)):
+        if _all_parts_present(path):
             summarise(path)
         else:
             console.print("  (not every step has been run yet: deri calibrate --check tells what is missing)")
 
 
-def files_complete(path: Path) -> list[bool]:
+def _all_parts_present(path: Path) -> bool:
     from calibration.files import STEP_KEYS, read_record
 
     record = read_record(path)
-    return [record.get(key) is not None for keys in STEP_KEYS.values() for key in keys]
+    return all(record.get(key) is not None for keys in STEP_KEYS.values() for key in keys)
 
 
 def check_file(path: Path) -> None:

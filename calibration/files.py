@@ -33,7 +33,7 @@ STEP_KEYS = {
     "reach": ("workspace",),
     "world": ("T_world_base", "world"),
 }
-REQUIRED = ("format", "version", "agent", "created", "updated", "robot", *{k for ks in STEP_KEYS.values() for k in ks})
+REQUIRED = ("format", "version", "agent", "created", "updated", "robot", *(k for ks in STEP_KEYS.values() for k in ks))
 
 
 def empty_record(agent: str, robot_host: str | None) -> dict[str, Any]:

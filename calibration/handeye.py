@@ -6,6 +6,8 @@ OpenCV's calibrateHandEye solves the eye-in-hand form; given base-to-gripper (th
 TCP pose) instead of gripper-to-base it returns camera-to-base (OpenCV's documentation of
 calibrateHandEye, eye-to-hand). That closed form then seeds a refinement of both unknowns on the
 board corners' reprojection error, which weighs each pose by how well the camera actually saw it.
+On the fake rig the closed form alone is about 12 mm and 1 degree off (each pose's board orientation
+from PnP is noisy for a 32 cm plate at 1 m); refined, about 0.5 mm and 0.03 degrees.
 """
 
 from __future__ import annotations

@@ -11,6 +11,8 @@ from typing import Callable
 
 import numpy as np
 
+from app.errors import UserError
+
 ITEM_WORDS = {"rope": "the rope", "box": "the box", "indicator": "the position indicator on the box",
               "floor_board": "the large ChArUco poster, flat on the floor"}
 
@@ -37,8 +39,6 @@ class PersonStage(Stage):
         self.confirm = confirm
 
     def _wait(self, text: str) -> None:
-        from app.errors import UserError
-
         if not self.confirm(text):
             raise UserError("calibration stopped: a setup step was not confirmed")
 

@@ -13,9 +13,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 from rich.console import Console
+from rich.markup import escape
 from rich.panel import Panel
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.table import Table
+from rich.text import Text
 
 from app.errors import UserError
 from app.hardware.interfaces import Frame
@@ -45,11 +47,11 @@ class WizardIO:
     yes: bool
 
     def say(self, text: str) -> None:
-        self.console.print(text, highlight=False)
+        self.console.print(text, highlight=False, markup=False)  # "[sim]" is text, not a style
 
     def confirm(self, text: str, default: bool = True) -> bool:
         if self.yes:
-            self.console.print(f"{text} [dim](--yes)[/]", highlight=False)
+            self.console.print(f"{escape(text)} [dim](--yes)[/]", highlight=False)
             return True
         import typer
 
@@ -58,7 +60,7 @@ class WizardIO:
     def choose(self, text: str, default: bool) -> bool:
         """A yes/no choice (not a confirmation): --yes takes its default."""
         if self.yes:
-            self.console.print(f"{text} [dim](--yes: {'yes' if default else 'no'})[/]", highlight=False)
+            self.console.print(f"{escape(text)} [dim](--yes: {'yes' if default else 'no'})[/]", highlight=False)
             return default
         import typer
 
@@ -72,7 +74,7 @@ class WizardIO:
         return typer.prompt(text, default=default)
 
     def panel(self, title: str, body: str) -> None:
-        self.console.print(Panel(body, title=title, expand=False))
+        self.console.print(Panel(Text(body), title=title, expand=False))
 
 
 @dataclass

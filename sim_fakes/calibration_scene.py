@@ -33,7 +33,6 @@ PLATE_GAP = 0.02  # between the fingertips and the plate's edge
 # On a side bracket: hanging straight below the fingers, the UR5e's upper arm hides it from the mast camera.
 PLATE_SIDE = -0.18
 PARKED = np.array([0.0, 0.0, -2.0])  # below the floor: out of every view
-ITEMS = ("rope", "box", "indicator", "floor_board")
 
 
 def T_tcp_plate(spec: BoardSpec = GRIPPER_BOARD) -> np.ndarray:
