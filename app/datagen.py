@@ -98,11 +98,6 @@ def _make_shard(config: GenerationConfig, index: int, instances: int, out: Path)
     return generate_shard(config, index, instances, out, on_instance=lambda: _progress_queue.put(1))
 
 
-def _record(out: Path, manifest: dict, result: dict) -> None:
-    add_shard(manifest, result["entry"], result["counts"], result["stats"])
-    write_manifest(out, manifest)
-
-
 def generate(out: Path, instances: int, config: GenerationConfig, workers: int = 1, shard: int = 0,
              num_shards: int = 1, console: Console | None = None) -> RunReport:
     console = console or Console()
@@ -131,7 +126,19 @@ def generate(out: Path, instances: int, config: GenerationConfig, workers: int =
     console.print(f"[bold]deri datagen[/] {out}: {instances} instances in shards of {config.shard_size} "
                   f"({owned}{done} shard(s) already done, {len(todo)} to make: {total} instances), seed {config.seed}, "
                   f"{workers} worker(s), config {config.hash()}")
-    start = time.perf_counter()
+    start, made = time.perf_counter(), []
+
+    def record(result: dict) -> None:
+        add_shard(manifest, result["entry"], result["counts"], result["stats"])
+        write_manifest(out, manifest)
+        made.append(result["entry"]["instances"])
+        if not console.is_terminal:  # a log file gets a line per shard instead of a live bar
+            rate = sum(made) / (time.perf_counter() - start)
+            left = int((total - sum(made)) / rate)
+            eta = f"{left // 3600}:{left // 60 % 60:02d}:{left % 60:02d}"
+            console.print(f"{time.strftime('%H:%M:%S')} shard {result['entry']['index']} written: {sum(made)}/{total} "
+                          f"instances this run, {rate:.2f} instances/s, ETA {eta}", highlight=False)
+
     columns = (TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
                RateColumn(), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
     with Progress(*columns, console=console, speed_estimate_period=120.0) as progress:
@@ -141,10 +148,9 @@ def generate(out: Path, instances: int, config: GenerationConfig, workers: int =
                 from app.datagen_worker import generate_shard
 
                 for index, n in todo:
-                    _record(out, manifest, generate_shard(config, index, n, out,
-                                                          on_instance=lambda: progress.advance(task)))
+                    record(generate_shard(config, index, n, out, on_instance=lambda: progress.advance(task)))
             else:
-                _run_pool(out, manifest, config, todo, workers, lambda k: progress.advance(task, k))
+                _run_pool(config, out, todo, workers, record, lambda k: progress.advance(task, k))
         except KeyboardInterrupt:
             kept = len(manifest["shards"])
             console.print(f"[yellow]interrupted: the {kept} finished shard(s) are kept in {out}; "
@@ -153,7 +159,7 @@ def generate(out: Path, instances: int, config: GenerationConfig, workers: int =
     return RunReport(total, len(todo), done, time.perf_counter() - start, manifest)
 
 
-def _run_pool(out: Path, manifest: dict, config: GenerationConfig, todo: list[tuple[int, int]], workers: int,
+def _run_pool(config: GenerationConfig, out: Path, todo: list[tuple[int, int]], workers: int, record,
               advance) -> None:
     # forkserver where there is one: each worker starts from a small, clean process (no inherited GL
     # or thread state); spawn elsewhere. The server imports the heavy modules once for all workers.
@@ -170,7 +176,7 @@ def _run_pool(out: Path, manifest: dict, config: GenerationConfig, todo: list[tu
             finished, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
             advance(_drain(progress_queue))
             for future in finished:
-                _record(out, manifest, future.result())
+                record(future.result())
         advance(_drain(progress_queue))
     except BaseException:  # a worker failed, or Ctrl-C: leave the running shards, they are made again
         executor.shutdown(wait=False, cancel_futures=True)

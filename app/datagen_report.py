@@ -22,7 +22,7 @@ from app.perception.maps import MapConfig, SRPMWindow  # noqa: E402
 
 EXAMPLES = 4
 COUNTED = ("scenes", "grasped", "moved", "no reachable rope", "box not seen", "box left the view",
-           "refused by the arm", "diverged", "sim_seconds")
+           "refused by the arm", "diverged", "sim_seconds", "cpu_seconds")
 
 
 def displacements(folder: Path, manifest: dict) -> np.ndarray:
@@ -56,6 +56,7 @@ def summary_table(manifest: dict, moved: np.ndarray, title: str, rate: float | N
                           f"{np.median(big):.3f} m, {np.percentile(big, 90):.3f} m")
         table.add_row("scenes (instances per scene)", f"{stats['scenes']} ({n / max(stats['scenes'], 1):.2f})")
         table.add_row("simulated time per instance", f"{stats['sim_seconds'] / n:.2f} s")
+        table.add_row("CPU time per instance (one worker)", f"{stats['cpu_seconds'] / n:.3f} s")
     ended = ", ".join(f"{k} {stats[k]}" for k in ("no reachable rope", "box not seen", "box left the view",
                                                  "refused by the arm", "diverged") if stats[k])
     table.add_row("scenes ended early / actions dropped", ended or "none")

@@ -11,6 +11,7 @@ The after-frame of one action is the before-frame of the next, so each instance 
 
 from __future__ import annotations
 
+import time
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -139,6 +140,7 @@ def run_scene(config: GenerationConfig, scene_seed: int, actions: int, first_id:
 def generate_shard(config: GenerationConfig, index: int, instances: int, folder: Path,
                    on_instance: Callable[[], None] = lambda: None) -> dict:
     """Make shard `index` with `instances` instances and write it; its manifest entry, counts and stats."""
+    cpu_start = time.process_time()
     seed = shard_seed(config.seed, index)
     rng = np.random.default_rng(seed)
     out, stats = Instances(), Counter()
@@ -156,4 +158,5 @@ def generate_shard(config: GenerationConfig, index: int, instances: int, folder:
     counts = {name_: int(np.sum(arrays["split"] == k)) for k, name_ in enumerate(SPLIT_NAMES)}
     entry = {"file": name, "index": index, "seed": seed, "instances": instances, "sha256": sha}
     stats["sim_seconds"] = round(float(stats["sim_seconds"]), 1)
+    stats["cpu_seconds"] = round(time.process_time() - cpu_start, 1)  # render threads included
     return {"entry": entry, "counts": counts, "stats": dict(stats)}

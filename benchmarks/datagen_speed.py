@@ -6,7 +6,8 @@ through app.datagen.generate (the code `deri datagen` runs), and prints instance
 (3) --compare-resolution: renders the same scenes at 848 x 480 (what the generator uses) and at a
 lower resolution (--low, default 424x240) and compares the maps (labels, reach, depth) and the
 perceived box position against the simulator's truth: does the cheaper render cost quality?
-The machine is shared: the figures hold for the load at the time; `uptime` is printed with them.
+The machine is shared: the rates hold for the load at the time (printed with them); the CPU time
+per instance does not depend on it much, and workers / that is the rate on idle cores.
 Run: `nice -n 10 .venv/bin/python benchmarks/datagen_speed.py [--instances 60] [--profile] [--compare-resolution]`.
 """
 
@@ -35,16 +36,11 @@ console = Console()
 
 
 def throughput(instances: int, workers: int, config: GenerationConfig) -> tuple[float, float]:
-    """(instances/s, CPU s per instance of this process and its children)."""
+    """(instances/s, CPU s per instance, as the workers measured it)."""
     with tempfile.TemporaryDirectory() as tmp:
-        cpu0 = _cpu()
         report = generate(Path(tmp) / "data", instances, config, workers=workers, console=Console(quiet=True))
-        return report.rate, (_cpu() - cpu0) / instances
-
-
-def _cpu() -> float:
-    t = os.times()
-    return t.user + t.system + t.children_user + t.children_system
+        cpu = sum(s["cpu_seconds"] for s in report.manifest["stats"].values())
+        return report.rate, cpu / instances
 
 
 def profile(config: GenerationConfig, instances: int) -> str:
@@ -125,11 +121,13 @@ def main() -> None:
     console.print(f"load before: {os.getloadavg()[0]:.2f} (1-min average, {os.cpu_count()} cores)")
     table = Table(title=f"deri datagen, {args.instances} instances per run, {config.image_size[0]} x "
                         f"{config.image_size[1]} render, {config.actions_per_scene} actions per scene")
-    for col in ("workers", "instances/s", "CPU s / instance", "20,000 instances take"):
+    for col in ("workers", "instances/s", "CPU s / instance", "20,000 instances take",
+                "on idle cores: instances/s"):
         table.add_column(col, justify="right")
     for workers in (1, 2):
         rate, cpu = throughput(args.instances, workers, config)
-        table.add_row(str(workers), f"{rate:.2f}", f"{cpu:.3f}", f"{20_000 / rate / 3600:.2f} h")
+        table.add_row(str(workers), f"{rate:.2f}", f"{cpu:.3f}", f"{20_000 / rate / 3600:.2f} h",
+                      f"{workers / cpu:.2f}")
     console.print(table)
     console.print(f"load after: {os.getloadavg()[0]:.2f}")
     if args.profile:
