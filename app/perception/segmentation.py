@@ -3,14 +3,19 @@
 Labels (Section III-A): 0 other, 1 rope, 2 object, 3 position indicator (4, the grasp point, is
 drawn in by the policy). Hues use OpenCV's 0-179 scale.
 
-Colour decides what a pixel could be: hue and saturation hardly move with the light's intensity or
+Colour decides what a pixel could be. Hue and saturation hardly move with the light's intensity or
 in a shadow, value does, so value thresholds stay low and a minimum chroma (max - min of R, G, B)
-keeps the camera's noise on a dark floor from looking saturated. The thresholds are deliberately
-wide enough to take the half-covered pixels at an object's outline (a thin rope at 4 m is mostly
-outline). Depth then decides what colour alone cannot: with a calibration, each connected region of
-box- or indicator-coloured pixels must stand above the ground plane (a box is at least 5 cm tall),
-which rejects coloured patches of a textured floor; a rope-coloured region must lie near the ground.
-Regions without any depth (holes) keep their colour's verdict.
+keeps the camera's noise on a dark floor from looking saturated (for the thin rope, which depth
+cannot check, the chroma of a lightly blurred frame). The thresholds are wide enough to take the
+half-covered pixels at an object's outline: a rope at 4 m is mostly outline.
+
+Depth, with a calibration, decides what colour cannot. Each connected region of box- or
+indicator-coloured pixels must mostly stand above the ground plane, clear of the stereo noise and no
+higher than a box; a region that is mostly floor keeps only its pixels whose local height stands
+(the box on a floor of its colour). The indicator must touch the box. Regions wholly in depth holes
+count only next to what depth confirmed, and never where the ground is beyond the camera's range.
+Box faces too dark for any colour join the box where they stand above the ground next to it.
+Without a calibration (the human monitor's small frames) colour alone decides.
 """
 
 from __future__ import annotations
@@ -77,7 +82,7 @@ class ColourThresholds:
     """Defaults fit the fake world's orange rope, green box, magenta indicator and blue gloves, with the
     colour tolerance of sim_fakes/appearance.py (hue +-6 degrees, saturation and value scaled)."""
 
-    rope: HSVRange = HSVRange((2, 22), 105, 20, 25)
+    rope: HSVRange = HSVRange((2, 22), 120, 20, 25)
     object: HSVRange = HSVRange((38, 88), 75, 10, 12)
     indicator: HSVRange = HSVRange((128, 172), 70, 15, 15)
     hand: HSVRange = HSVRange((100, 125), 120, 50)  # a human partner's gloves; not one of the paper's labels
