@@ -49,7 +49,7 @@ def _tcp(offset_z: float) -> np.ndarray:
 
 
 def open_fake_devices(n_agents: int, seed: int, settings, say) -> CalibrationDevices:
-    from sim_fakes.calibration_scene import CalibrationScene, SimStage  # the only sim_fakes import here
+    from sim_fakes.calibration_scene import CalibrationScene, SimStage  # sim_fakes only for --fake
     from sim_fakes.world import TCP_OFFSET
 
     guard = MotionGuard(settings.workspace, settings.max_speed, settings.max_acceleration)

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+
 import cv2
 import numpy as np
+import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.panel import Panel
@@ -53,8 +55,6 @@ class WizardIO:
         if self.yes:
             self.console.print(f"{escape(text)} [dim](--yes)[/]", highlight=False)
             return True
-        import typer
-
         return typer.confirm(text, default=default)
 
     def choose(self, text: str, default: bool) -> bool:
@@ -62,15 +62,11 @@ class WizardIO:
         if self.yes:
             self.console.print(f"{escape(text)} [dim](--yes: {'yes' if default else 'no'})[/]", highlight=False)
             return default
-        import typer
-
         return typer.confirm(text, default=default)
 
     def ask(self, text: str, default: str) -> str:
         if self.yes:
             return default
-        import typer
-
         return typer.prompt(text, default=default)
 
     def panel(self, title: str, body: str) -> None:
@@ -231,11 +227,12 @@ class Wizard:
     # ---- 3. ground plane ----------------------------------------------------------------------
 
     def step_ground(self) -> list[dict]:
+        T_base_cams = [self._T_base_cam(i, "ground") for i in range(len(self.devices.agents))]  # before moving
         self._clear_views()
         self.devices.stage.arrange(frozenset(), "ground plane")
         parts = []
         for i, agent in enumerate(self.devices.agents):
-            T_base_cam = self._T_base_cam(i, "ground")
+            T_base_cam = T_base_cams[i]
             frame = self._fresh_frame(i)
             fit = fit_ground(frame, T_base_cam)
             preview = frame.rgb.copy()
