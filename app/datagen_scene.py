@@ -19,6 +19,7 @@ import numpy as np
 
 from app.hardware.interfaces import Arm, Clock, Gripper, RGBDCamera
 from app.hardware.motion_guard import MotionGuard
+from app.perception.geometry import transform
 from app.settings import Settings
 from calibration.agent_calibration import AgentCalibration
 
@@ -71,8 +72,6 @@ class SimAgent:
 
     def box_indicator_true(self) -> np.ndarray:
         """Where the position indicator really is (the top centre of the box), base frame."""
-        from app.perception.geometry import transform
-
         world = self.world
         p = world.data.geom_xpos[world.model.geom("indicator").id]
         return transform(np.linalg.inv(world.T_world_base[0]), p[None])[0]

@@ -1,9 +1,10 @@
 """Making one shard: scenes one after another, a few random IGP actions in each, every action one instance.
 
 Several actions per scene (GenerationConfig.actions_per_scene, default 5) before a reset: a reset
-costs a new MuJoCo model, renderer and settled rope (about 0.15 s), and later actions start from the
-rumpled rope and nearer box that earlier pulls leave, which is what the policy sees mid-episode; more
-than a handful would bring most boxes close to the arm, and the paper asks for frequent resets.
+costs a new MuJoCo model, renderer and settled rope (about 0.3 s of CPU, half an instance), and later
+actions start from the rumpled rope and nearer box that earlier pulls leave, which is what the policy
+sees mid-episode; more than a handful would bring most boxes close to the arm, and the paper asks
+for frequent resets.
 A scene ends early when the arm reaches no rope, or the box leaves the camera's view.
 
 The after-frame of one action is the before-frame of the next, so each instance costs one render.
@@ -103,7 +104,7 @@ def run_scene(config: GenerationConfig, scene_seed: int, actions: int, first_id:
             action = sample_action(rng, before.maps.reach, before.labels_full, before.frame.intrinsics,
                                    agent.calibration, before.box_base, settings, size)
             if action is None:
-                stats["no reachable rope"] += 1
+                stats["no reachable rope or pull"] += 1
                 break
             true_before = agent.box_indicator_true()
             try:
