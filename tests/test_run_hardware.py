@@ -100,6 +100,7 @@ def test_an_episode_with_the_real_clients_on_the_emulator_under_the_simulated_ca
 
 def test_a_protective_stop_mid_pull_is_logged_and_the_step_retried_after_the_operators_yes(robot, tmp_path):
     config = rig_toml(tmp_path, f'robot = "ur5e"\ncamera = "fake"\n[settings]\nmax_steps = 1\n'
+                                f'max_speed = 1.0\npull_speed = 0.3\nsettle_time = 0.2\n'  # a shorter test
                                 f'[[agents]]\nhost = "{robot.host}"\n')
     proc = start_deri("run", "--config", config, "--seed", 5, "--out", tmp_path / "run", stdin_text="y\n")
     wait_for(robot, pulling, proc)
@@ -144,6 +145,50 @@ def test_an_emergency_stop_ends_the_run_with_one_line_and_keeps_the_log(robot, t
     [fault] = [e for e in events(tmp_path) if e["type"] == "arm_fault"]
     assert fault["error"] == "EmergencyStop" and fault["step"] == 1
     assert not robot.state()["moving"]
+
+
+def test_a_lost_connection_ends_the_run_with_a_clear_last_line_and_keeps_the_log(robot, tmp_path):
+    proc = start_deri("run", "--robot", "ur5e", "--host", robot.host, "--camera", "fake", "--seed", 5,
+                      "--out", tmp_path)
+    wait_for(robot, pulling, proc)
+    robot.drop_connection()
+    code, out, err = finish(proc)
+    assert code != 0 and "Traceback" not in err
+    # ur-rtde's own threads print their reconnect attempts; deri's verdict is the one error line, last.
+    lines = error_lines(err)
+    assert [line for line in lines if line.startswith("deri: error:")] == [lines[-1]]
+    assert "lost the connection" in lines[-1] and robot.host in lines[-1]
+    [fault] = [e for e in events(tmp_path) if e["type"] == "arm_fault"]
+    assert fault["error"] == "ConnectionLost"
+
+
+def test_the_world_decides_whether_the_fingers_closed_on_a_rope(robot, settings):
+    from app.hardware.ur5e import open_ur5e_agent
+    from app.rig import motion_guard
+    from sim_fakes.scenario import draw_scenario
+    from sim_fakes.world import SimWorld
+    from sim_fakes.world_follower import ROPE_STOP_POSITION, WorldFollower, WorldGripper
+
+    world = SimWorld(draw_scenario(5, 1))
+    arm, robotiq = open_ur5e_agent(robot.host, motion_guard(settings))
+    try:
+        follower = WorldFollower(world, 0)
+        follower(arm.tcp_pose(), arm.joint_positions())
+        gripper = WorldGripper(robotiq, world, 0, follower)
+        assert gripper.close() is False  # up in the air, nothing between the fingers
+        assert robot.state()["gripper_position"] == 255
+        gripper.open()
+        on_rope = np.eye(4)
+        on_rope[:3, 3] = world.rope_points(0)[4]
+        world.set_mocap("hand0", on_rope)  # fingers around a rope link lying on the floor
+        assert gripper.close() is True
+        assert robot.state()["gripper_position"] == ROPE_STOP_POSITION  # the emulated fingers stopped on it
+        assert gripper.held is not None and world.data.eq_active[gripper.held]
+        gripper.open()
+        assert gripper.held is None and robot.state()["gripper_position"] == 0
+    finally:
+        robotiq.disconnect()
+        arm.close()
 
 
 @pytest.mark.parametrize("body, key", [

@@ -40,6 +40,7 @@ SAFETY_MODES = {1: "NORMAL", 2: "REDUCED", 3: "PROTECTIVE_STOP", 4: "RECOVERY", 
 ROBOT_RUNNING, RUNTIME_PLAYING = 7, 2
 SAFE_TO_MOVE = (1, 2)  # NORMAL, REDUCED
 POLL_S = 0.004
+FRESH_S = 0.03  # an RTDE package later than this (beyond the stream's usual delay) is not current
 
 
 class ControllerUnreachable(UserError):
@@ -177,6 +178,7 @@ class UR5eArm(Arm):
         self._dashboard = None
         self._closing = threading.Event()
         self._last_stamp, self._last_change = -1.0, time.monotonic()
+        self._stamp_offset = np.inf  # least (our clock - controller's clock) seen: the stream's own delay
         self.protective_stop_at: float | None = None
         # Called at every poll of a move with (T_base_tcp, q): tracking-error checks record the path;
         # a simulated world can follow the arm (see the report on `deri run --robot ur5e --camera fake`).
@@ -207,24 +209,46 @@ class UR5eArm(Arm):
             receive = self._receive
             if receive is None:
                 return
-            stamp = receive.getTimestamp()
-            if stamp != self._last_stamp:
-                self._last_stamp, self._last_change = stamp, time.monotonic()
+            self._note(receive.getTimestamp())
+
+    def _note(self, stamp: float) -> None:
+        if stamp != self._last_stamp:
+            now = time.monotonic()
+            # The least offset may creep by the two clocks' drift (well under 100 ppm), never jump.
+            creep = 1e-4 * (now - self._last_change) if np.isfinite(self._stamp_offset) else 0.0
+            self._stamp_offset = min(self._stamp_offset + creep, now - stamp)
+            self._last_stamp, self._last_change = stamp, now
 
     def _connection_lost(self) -> bool:
         if not self._receive.isConnected():
             return True
-        stamp = self._receive.getTimestamp()  # between watchdog samples, look directly
-        if stamp != self._last_stamp:
-            self._last_stamp, self._last_change = stamp, time.monotonic()
+        self._note(self._receive.getTimestamp())  # between watchdog samples, look directly
         return time.monotonic() - self._last_change > self.config.watchdog_s
+
+    def _lost(self) -> ConnectionLost:
+        return ConnectionLost(f"lost the connection to the UR5e at {self.host}: no RTDE data for over "
+                              f"{self.config.watchdog_s:g} s; the arm's state is unknown, check it")
+
+    def _await_fresh_data(self) -> None:
+        """Wait until the newest RTDE package is current: a command goes only to a controller heard
+        from just now, because ur-rtde's moveL blocks for good on a silent one. Packages still queued
+        from before a pulled cable are new but late: their stamps fall behind our clock."""
+        first = self._receive.getTimestamp()
+        deadline = time.monotonic() + self.config.watchdog_s
+        while True:
+            stamp = self._receive.getTimestamp()
+            self._note(stamp)
+            if stamp != first and time.monotonic() - stamp - self._stamp_offset < FRESH_S:
+                return
+            if time.monotonic() > deadline:
+                raise self._lost()
+            time.sleep(0.001)
 
     def fault(self) -> ArmFault | None:
         """What keeps the arm from moving now, as the error to raise; None when it may move."""
         h = self.host
         if self._connection_lost():
-            return ConnectionLost(f"lost the connection to the UR5e at {h}: no RTDE data for over "
-                                  f"{self.config.watchdog_s:g} s; the arm's state is unknown, check it")
+            return self._lost()
         r = self._receive
         if r.isEmergencyStopped() or r.getSafetyMode() in (6, 7):
             return EmergencyStop(f"emergency stop on the UR5e at {h}: the run ends here; release the "
@@ -254,7 +278,7 @@ class UR5eArm(Arm):
 
     def tcp_pose(self) -> np.ndarray:
         if self._connection_lost():
-            raise self.fault() or ConnectionLost(f"lost the connection to the UR5e at {self.host}")
+            raise self.fault() or self._lost()
         return pose_to_matrix(self._receive.getActualTCPPose())
 
     def joint_positions(self) -> np.ndarray:
@@ -276,6 +300,7 @@ class UR5eArm(Arm):
         if should_abort():
             raise self._aborted()
         try:
+            self._await_fresh_data()
             # Asynchronous, so that this loop (not the client's 300 s wait) watches the move.
             if not self._control.moveL(goal, speed, acceleration, True):
                 raise self.fault() or ArmFault(f"the UR5e at {self.host} refused moveL to {np.round(goal, 4)}")
@@ -285,8 +310,8 @@ class UR5eArm(Arm):
             raise
 
     def _follow(self, goal: list[float], should_abort: Callable[[], bool]) -> None:
-        steady = 0
-        while steady < 3:  # three quiet polls in a row after the operation ended
+        steady, stamp = 0, None
+        while steady < 3:  # three quiet polls in a row after the operation ended, each on new data
             time.sleep(POLL_S)
             why = self.fault()
             if why is not None:
@@ -296,6 +321,9 @@ class UR5eArm(Arm):
                 raise self._aborted()
             if self.on_poll is not None:
                 self.on_poll(pose_to_matrix(self._receive.getActualTCPPose()), self.joint_positions())
+            if self._receive.getTimestamp() == stamp:
+                continue  # no news: a silent controller is not a finished move (the watchdog decides)
+            stamp = self._receive.getTimestamp()
             running = self._control.getAsyncOperationProgressEx().isAsyncOperationRunning()
             still = np.linalg.norm(self._receive.getActualTCPSpeed()[:3]) < 1e-3
             steady = steady + 1 if (not running and still) else 0
