@@ -8,7 +8,7 @@ camera (--camera fake, the MuJoCo world following arms driven through ur-rtde).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -98,7 +98,7 @@ class AgentSpec:
     name: str
     host: str  # the UR controller's address
     camera_serial: str | None = None  # None: the only D455 connected
-    calibration: str | None = None  # path of the agent's calibration file (real cameras)
+    calibration: str | None = None  # path of the agent's calibration file (`deri calibrate`; real cameras)
     record: str | None = None  # record the camera's streams to this .db3 file
     replay: str | None = None  # play this recording instead of a live camera
     # Hard caps in this agent's motion guard; None: the run's settings.
@@ -160,11 +160,12 @@ def open_episode(request: RigRequest, settings, seed: int) -> Rig:
 
 
 def _open_hardware_rig(request: RigRequest, settings) -> Rig:
-    """UR5e arms with their Robotiq grippers, and a D455 (or its recording) per agent. Cameras open
-    first: a missing camera is found before any control script runs on an arm."""
+    """UR5e arms with their Robotiq grippers, and a D455 (or its recording) per agent, each with the
+    calibration file `deri calibrate` wrote for it. Cameras open first: a missing camera is found
+    before any control script runs on an arm."""
     from app.hardware.d455 import D455Camera, D455Settings
     from app.hardware.ur5e import open_ur5e_agent
-    from app.rig_config import load_calibration
+    from calibration.files import load_calibration
 
     if request.target_xy is None:
         raise UserError("a run on real cameras needs the target: set target_xy in the rig config")
@@ -172,16 +173,19 @@ def _open_hardware_rig(request: RigRequest, settings) -> Rig:
     opened: list[Callable[[], None]] = []
     agents = []
     try:
-        cameras, calibrations = [], []
+        cameras, calibrations, specs = [], [], []
         for spec in request.agents:
             if spec.calibration is None:
                 raise UserError(f"agent {spec.name}: no calibration file; set `calibration` in the rig config")
-            calibrations.append(load_calibration(spec.calibration))
+            calibration, extras = load_calibration(spec.calibration)
+            spec = _calibrated(spec, extras)
             camera = D455Camera(spec.camera_serial, D455Settings(), replay=spec.replay, record=spec.record,
                                 clock=clock)
             opened.append(camera.close)
             cameras.append(camera)
-        for spec, camera, calibration in zip(request.agents, cameras, calibrations):
+            calibrations.append(calibration)
+            specs.append(spec)
+        for spec, camera, calibration in zip(specs, cameras, calibrations):
             arm, gripper = open_ur5e_agent(spec.host, motion_guard(settings, spec))
             opened.extend([arm.close, gripper.disconnect])
             agents.append(Agent(spec.name, arm, gripper, camera, calibration))
@@ -190,3 +194,13 @@ def _open_hardware_rig(request: RigRequest, settings) -> Rig:
         raise
     return Rig(agents=agents, clock=clock, target_world=np.array(request.target_xy, dtype=float),
                confirm=request.confirm)
+
+
+def _calibrated(spec: AgentSpec, extras: dict) -> AgentSpec:
+    """The agent as its calibration file completes it: the camera the calibration was made with, and
+    the workspace its reach step measured (unless the rig config sets the agent's own)."""
+    serial = extras["camera_serial"]
+    if spec.camera_serial is not None and serial is not None and spec.camera_serial != serial:
+        raise UserError(f"agent {spec.name}: camera {spec.camera_serial} is asked for, but {spec.calibration} was "
+                        f"made with camera {serial}; calibrate this camera or name {serial}")
+    return replace(spec, camera_serial=spec.camera_serial or serial, workspace=spec.workspace or extras["workspace"])

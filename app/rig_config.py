@@ -11,7 +11,7 @@ and overrides of the run's settings. configs/rig.example.toml shows every key.
     [[agents]]                    # one table per arm
     host = "192.168.1.10"
     camera_serial = "215122251234"
-    calibration = "calib/left.json"   # relative to this file
+    calibration = "calib/left.json"   # relative to this file (`deri calibrate` writes it)
     [agents.limits]               # this arm's own caps: max_speed, max_acceleration, workspace
     max_speed = 0.25
 
@@ -22,7 +22,6 @@ naming the file and the key. Command-line flags override the file (--robot, --ca
 
 from __future__ import annotations
 
-import json
 import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -34,7 +33,6 @@ from app.errors import UserError
 from app.rig import AgentSpec, RigRequest, never_confirms
 from app.settings import Settings
 from app.workspace import Workspace
-from calibration.agent_calibration import AgentCalibration
 
 ROBOTS = ("ur5e",)
 CAMERAS = ("d455", "fake")
@@ -233,41 +231,3 @@ def hardware_request(config: RigConfig | None, robot: str | None, camera: str | 
     request = RigRequest(fake=False, robot=robot, camera=camera, n_agents=len(agents), agents=tuple(agents),
                          target_xy=config.target_xy if config else None, confirm=confirm)
     return request, settings
-
-
-# --- calibration files ------------------------------------------------------------------------------
-
-def load_calibration(path: str | Path) -> AgentCalibration:
-    """An agent's calibration from JSON: {"T_base_cam": 4x4, "T_world_base": 4x4, "ground_plane":
-    [a, b, c, d]} (plane a x + b y + c z + d = 0 in the base frame, optional). Other keys are left
-    for the calibration wizard's own use."""
-    path = Path(path)
-    try:
-        raw = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise UserError(f"calibration file {path}: no such file (run the calibration first)") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UserError(f"calibration file {path}: not readable JSON: {exc}") from None
-    if not isinstance(raw, dict):
-        raise UserError(f"calibration file {path}: must be a JSON object with T_base_cam and T_world_base")
-    T = {key: _transform(path, key, raw.get(key)) for key in ("T_base_cam", "T_world_base")}
-    plane = raw.get("ground_plane", [0.0, 0.0, 1.0, 0.0])
-    if not isinstance(plane, list) or len(plane) != 4 or not all(_is_number(v) for v in plane) \
-            or np.linalg.norm(plane[:3]) < 1e-6:
-        raise UserError(f"calibration file {path}: ground_plane must be [a, b, c, d] with a non-zero normal")
-    plane = np.array(plane, dtype=float) / np.linalg.norm(plane[:3])
-    return AgentCalibration(T["T_base_cam"], T["T_world_base"], plane)
-
-
-def _transform(path: Path, key: str, value: Any) -> np.ndarray:
-    try:
-        T = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        T = None
-    if T is None or T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        raise UserError(f"calibration file {path}: {key} must be a 4 x 4 matrix of numbers")
-    R = T[:3, :3]
-    if not np.allclose(T[3], [0, 0, 0, 1]) or not np.allclose(R.T @ R, np.eye(3), atol=1e-3) \
-            or np.linalg.det(R) < 0:
-        raise UserError(f"calibration file {path}: {key} is not a rigid transform (rotation and translation)")
-    return T

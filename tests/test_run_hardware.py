@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from app.errors import UserError
-from app.rig_config import load_calibration, load_rig_config
+from app.rig_config import load_rig_config
 from sim_fakes.ur_controller_process import EmulatorProcess
 
 DERI = [sys.executable, "-c", "from app.cli import main; main()"]
@@ -233,26 +233,47 @@ def test_an_unreachable_host_is_one_line_naming_it():
     assert UNREACHABLE in line and "Traceback" not in err
 
 
-def test_a_camera_serial_not_connected_is_one_line_saying_what_is(tmp_path):
-    calibration = tmp_path / "left.json"
-    calibration.write_text(json.dumps({"T_base_cam": np.eye(4).tolist(), "T_world_base": np.eye(4).tolist()}))
-    path = rig_toml(tmp_path, f'robot = "ur5e"\ncamera = "d455"\ntarget_xy = [0.5, 0.0]\n[[agents]]\n'
-                              f'host = "{UNREACHABLE}"\ncamera_serial = "000000000001"\ncalibration = "left.json"\n')
-    code, out, err = finish(start_deri("run", "--config", path, "--out", tmp_path / "run"), timeout=30)
+def calibration_file(path: Path, serial: str) -> Path:
+    """A complete calibration file in `deri calibrate`'s format, for camera `serial`."""
+    from app.perception.segmentation import ColourThresholds
+    from app.workspace import Workspace
+    from calibration import files
+    from sim_fakes.world import T_base_camera
+
+    record = files.empty_record(path.stem, UNREACHABLE)
+    record.update(
+        camera={"intrinsics": dict(width=848, height=480, fx=430.0, fy=430.0, cx=423.5, cy=239.5),
+                "depth_scale_m": 0.001, "serial": serial},
+        T_base_cam=files.matrix_to_json(T_base_camera()), handeye={"residual_mm": 1.0, "residual_deg": 0.1, "n_poses": 12},
+        ground_plane=[0.0, 0.0, 1.0, 0.0], ground={"rms_mm": 1.0},
+        colour_thresholds=files.thresholds_to_json(ColourThresholds()),
+        workspace=files.workspace_to_json(Workspace(), 0.08), T_world_base=files.matrix_to_json(np.eye(4)),
+        world={"method": "written by the test"})
+    files.write_record(path, record)
+    return path
+
+
+def d455_config(tmp_path: Path, agent_lines: str) -> Path:
+    return rig_toml(tmp_path, f'robot = "ur5e"\ncamera = "d455"\ntarget_xy = [0.5, 0.0]\n[[agents]]\n'
+                              f'host = "{UNREACHABLE}"\ncalibration = "left.json"\n{agent_lines}')
+
+
+def test_the_calibrated_camera_not_connected_is_one_line_saying_what_is(tmp_path):
+    calibration_file(tmp_path / "left.json", "000000000001")
+    code, out, err = finish(start_deri("run", "--config", d455_config(tmp_path, ""), "--out", tmp_path / "run"),
+                            timeout=30)
     assert code == 1
     [line] = error_lines(err)
     assert "000000000001" in line and "connected" in line  # the cameras present (none, on this machine)
 
 
-def test_a_calibration_file_must_hold_rigid_transforms(tmp_path):
-    good = tmp_path / "good.json"
-    T = np.eye(4)
-    T[:3, 3] = [0.1, 0.2, 1.0]
-    good.write_text(json.dumps({"T_base_cam": T.tolist(), "T_world_base": np.eye(4).tolist(),
-                                "ground_plane": [0, 0, 2, 0]}))
-    calibration = load_calibration(good)
-    assert np.allclose(calibration.T_base_cam, T) and np.allclose(calibration.ground_plane, [0, 0, 1, 0])
-    bad = tmp_path / "bad.json"
-    bad.write_text(json.dumps({"T_base_cam": (2 * np.eye(4)).tolist(), "T_world_base": np.eye(4).tolist()}))
-    with pytest.raises(UserError, match="T_base_cam is not a rigid transform"):
-        load_calibration(bad)
+def test_a_camera_other_than_the_calibrated_one_is_refused_before_anything_opens(tmp_path, settings):
+    from app.rig import open_episode
+    from app.rig_config import hardware_request
+
+    calibration_file(tmp_path / "left.json", "000000000001")
+    config = load_rig_config(d455_config(tmp_path, 'camera_serial = "000000000002"\n'))
+    request, settings = hardware_request(config, None, None, [], [], None, None)
+    with pytest.raises(UserError, match="camera 000000000002 is asked for, but .*left.json was made with camera "
+                                        "000000000001"):
+        open_episode(request, settings, 0)
