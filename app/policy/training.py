@@ -84,11 +84,20 @@ def start_distributed(device: str) -> Distributed:
     dev = torch.device(f"cuda:{local_rank}" if use_cuda else "cpu")
     if use_cuda:
         torch.cuda.set_device(dev)
-    # Processes on one machine share its cores; oversubscribing them slows every process down.
-    torch.set_num_threads(max(1, len(os.sched_getaffinity(0)) // max(1, local_world)))
+    torch.set_num_threads(training_threads(local_world))
     if world > 1 and not dist.is_initialized():
         dist.init_process_group(backend="nccl" if use_cuda else "gloo")
     return Distributed(rank, world, local_rank, dev)
+
+
+def training_threads(processes_here: int) -> int:
+    """OMP_NUM_THREADS if the user set it, else this machine's cores shared among its processes.
+
+    Oversubscribed cores are far worse than idle ones: measured here on a loaded 2-core machine, a
+    step took 10x longer on 2 threads than on 1, as each thread waits for the other to be scheduled."""
+    if os.environ.get("OMP_NUM_THREADS", "").isdigit() and int(os.environ["OMP_NUM_THREADS"]) > 0:
+        return int(os.environ["OMP_NUM_THREADS"])
+    return max(1, len(os.sched_getaffinity(0)) // max(1, processes_here))
 
 
 def stop_distributed() -> None:
