@@ -21,8 +21,7 @@ from app.datagen_store import SPLIT_NAMES, read_shard_arrays  # noqa: E402
 from app.perception.maps import MapConfig, SRPMWindow  # noqa: E402
 
 EXAMPLES = 4
-COUNTED = ("scenes", "grasped", "moved", "no reachable rope or pull", "box not seen", "box left the view",
-           "refused by the arm", "diverged", "sim_seconds", "cpu_seconds")
+MEASURES = ("scenes", "grasped", "moved", "sim_seconds", "cpu_seconds")  # the other stats: why scenes ended
 
 
 def displacements(folder: Path, manifest: dict) -> np.ndarray:
@@ -38,7 +37,7 @@ def summary_table(manifest: dict, moved: np.ndarray, title: str, rate: float | N
                   wall_seconds: float | None = None) -> Table:
     stats = Counter()
     for per_shard in manifest["stats"].values():
-        stats.update({k: v for k, v in per_shard.items() if k in COUNTED})
+        stats.update(per_shard)
     n = sum(e["instances"] for e in manifest["shards"])
     planned = -(-manifest["instances_planned"] // manifest["config"]["shard_size"])
     table = Table(title=title)
@@ -57,8 +56,7 @@ def summary_table(manifest: dict, moved: np.ndarray, title: str, rate: float | N
         table.add_row("scenes (instances per scene)", f"{stats['scenes']} ({n / max(stats['scenes'], 1):.2f})")
         table.add_row("simulated time per instance", f"{stats['sim_seconds'] / n:.2f} s")
         table.add_row("CPU time per instance (one worker)", f"{stats['cpu_seconds'] / n:.3f} s")
-    ended = ", ".join(f"{k} {stats[k]}" for k in ("no reachable rope or pull", "box not seen",
-                                                 "box left the view", "refused by the arm", "diverged") if stats[k])
+    ended = ", ".join(f"{k} {v}" for k, v in sorted(stats.items()) if k not in MEASURES and v)
     table.add_row("scenes ended early / actions dropped", ended or "none")
     if rate is not None:
         table.add_row("this run: rate", f"{rate:.2f} instances/s over {wall_seconds:.0f} s")
