@@ -5,6 +5,7 @@ frames (observe(): perceive + the full-resolution labels), then the policy (subg
 agents, PPN for both, m = 10 samples each and 22 DPN evaluations in one batch, selection). Rendering
 the fake cameras is not part of it: the frames are read once and replayed. Weights do not change the
 cost, so without shipped models (models/cpu) randomly initialised cpu-preset ones are used.
+Wall and CPU time are both reported: on a shared machine the wall time measures the neighbours too.
 Run: `.venv/bin/python benchmarks/decision_speed.py [--repeats N] [--models DIR] [--method NAME]`.
 """
 
@@ -72,21 +73,21 @@ def measure(rig, settings, policy, repeats: int) -> dict[str, list[float]]:
             for name in ("grasp_probabilities", "pull_points", "outcome_maps")}
     for name, timed in nets.items():
         setattr(policy.models, name, timed)
-    out = {k: [] for k in ("total", "perception", "policy", "gpn", "ppn", "dpn", "rest")}
+    out = {k: [] for k in ("total", "cpu", "perception", "policy", "gpn", "ppn", "dpn", "rest")}
     for i in range(repeats + 3):  # 3 warm-up decisions
         for timed in nets.values():
             timed.seconds = 0.0
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         obs = observe(rig, settings, thresholds)
         t1 = time.perf_counter()
         action = policy.decide(obs)
-        t2 = time.perf_counter()
+        c2, t2 = time.process_time(), time.perf_counter()
         if action is None or len(policy.last_decision.candidates) != 22:
             raise SystemExit("the benchmark scene must give both agents a full set of candidates")
         if i < 3:
             continue
         gpn, ppn, dpn = (nets[n].seconds for n in ("grasp_probabilities", "pull_points", "outcome_maps"))
-        for key, value in (("total", t2 - t0), ("perception", t1 - t0), ("policy", t2 - t1), ("gpn", gpn),
+        for key, value in (("total", t2 - t0), ("cpu", c2 - c0), ("perception", t1 - t0), ("policy", t2 - t1), ("gpn", gpn),
                            ("ppn", ppn), ("dpn", dpn), ("rest", t2 - t1 - gpn - ppn - dpn)):
             out[key].append(1000 * value)
     return out
@@ -99,7 +100,7 @@ def main() -> None:
     parser.add_argument("--method", default="deri-igp-gip")
     args = parser.parse_args()
     settings = Settings()
-    console = Console()
+    console = Console(width=150)
     with tempfile.TemporaryDirectory() as tmp:
         models = args.models if (args.models / "gpn.pt").is_file() else random_models(Path(tmp))
         console.print(f"models: {models}" + (" (random cpu-preset weights)" if models != args.models else ""))
@@ -111,26 +112,27 @@ def main() -> None:
             for agent in rig.agents:
                 agent.camera = FrameReplay(agent.camera.read())
             table = Table(title=f"one {args.method} decision, two agents, 22 DPN candidates (ms)")
-            for column in ("torch threads", "median total", "p90 total", "perception", "policy", "GPN", "PPN",
-                           "DPN", "maps, subgoal, sampling, selection"):
+            for column in ("torch threads", "median total", "p90 total", "CPU time", "perception", "policy", "GPN",
+                           "PPN", "DPN", "maps, subgoal, sampling, selection"):
                 table.add_column(column, justify="right")
             default_threads = torch.get_num_threads()
             for threads in sorted({default_threads, 1}, reverse=True):
+                policy = make_policy(args.method, settings, models)  # sets one thread: override it here
                 torch.set_num_threads(threads)
-                policy = make_policy(args.method, settings, models)
                 t = measure(rig, settings, policy, args.repeats)
                 med = {k: statistics.median(v) for k, v in t.items()}
                 table.add_row(str(threads), f"{med['total']:.1f}", f"{np.percentile(t['total'], 90):.1f}",
-                              *(f"{med[k]:.1f}" for k in ("perception", "policy", "gpn", "ppn", "dpn", "rest")))
-                console.print(f"decision_ms_median threads={threads}: {med['total']:.1f}")
+                              *(f"{med[k]:.1f}" for k in ("cpu", "perception", "policy", "gpn", "ppn", "dpn", "rest")))
+                console.print(f"decision_ms_median threads={threads}: {med['total']:.1f} wall, {med['cpu']:.1f} CPU")
             torch.set_num_threads(default_threads)
         finally:
             for agent, camera in zip(rig.agents, cameras):
                 agent.camera = camera
             rig.close()
     console.print(table)
-    console.print(f"goal: <= 150 ms median; {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} "
-                  "(other work on the machine slows every figure)")
+    console.print(f"goal: <= 150 ms median; {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}. Other "
+                  "work on the machine slows the wall times; with one torch thread the CPU time is about what a "
+                  "decision takes on an otherwise idle machine")
 
 
 if __name__ == "__main__":

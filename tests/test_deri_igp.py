@@ -22,7 +22,7 @@ M = METHOD_OPTIONS["deri-igp-gip"].extra_samples
 
 @pytest.fixture(scope="module", autouse=True)
 def one_torch_thread():
-    """Two threads on two cores shared with other work run these small nets several times slower."""
+    """make_policy sets one torch thread for the process; give the other tests back what they had."""
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     yield

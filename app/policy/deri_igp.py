@@ -416,14 +416,18 @@ def peak_positions(maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def make_policy(name: str, settings: Settings, models_dir: Path, seed: int | None = 0) -> DeRiIGP:
-    """A learned method by name (app/policy/registry.py builds them lazily through this)."""
-    from app.policy.checkpoints import (
-        load_models,  # torch loads only when a learned method is used
-    )
+    """A learned method by name (app/policy/registry.py builds them lazily through this), for a process
+    that runs episodes. Its networks run on one torch thread: on this project's 2-core machine, shared
+    with the simulation and other workers, two threads made a decision over ten times slower
+    (benchmarks/decision_speed.py: 3.2 s against 0.26 s median wall time at a load average of 11)."""
+    import torch
+
+    from app.policy.checkpoints import load_models  # torch loads only when a learned method is used
 
     options = METHOD_OPTIONS.get(name)
     if options is None:
         raise UserError(f"unknown learned method {name!r}; valid: {', '.join(METHOD_OPTIONS)}")
+    torch.set_num_threads(1)
     return DeRiIGP(load_models(Path(models_dir)), settings, replace(options, seed=seed), name)
 
 
