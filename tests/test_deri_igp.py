@@ -237,7 +237,13 @@ def test_unseen_distant_box_is_sought_at_the_far_end_of_the_rope(models_dir, set
     action = policy.decide(obs)
     decision = policy.last_decision
     assert action is not None and decision.box_estimated
-    assert np.linalg.norm(decision.box_world - true_box) < 0.5
+    rope = obs.agents[0].view.rope_points_base  # agent 0 stands at the world origin here
+    furthest = rope[np.argmax(np.linalg.norm(rope[:, :2], axis=1))]
+    np.testing.assert_allclose(decision.box_world, obs.agents[0].to_world(furthest)[:2])
+    # on the way to the box: in its direction, short of it (the rope's last metre may be too thin to see)
+    bearing = decision.box_world @ true_box / (np.linalg.norm(decision.box_world) * np.linalg.norm(true_box))
+    assert bearing > np.cos(np.radians(5))
+    assert 0.75 * np.linalg.norm(true_box) < np.linalg.norm(decision.box_world) < np.linalg.norm(true_box) + 0.2
     assert len(decision.candidates) == M + 1
 
 
