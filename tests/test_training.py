@@ -255,3 +255,19 @@ def test_checkpoint_of_another_preset_or_version_is_named(trained, tmp_path):
     (tmp_path / "dpn.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(UserError, match=r"dpn\.pt: not a readable checkpoint"):
         load_checkpoint(tmp_path / "dpn.pt", "dpn")
+
+
+def test_trains_on_a_dataset_from_deri_datagen(tmp_path):
+    data, out = tmp_path / "data", tmp_path / "models"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    made = subprocess.run(DERI + ["datagen", "--out", str(data), "--instances", "6", "--seed", "0"],
+                          capture_output=True, text=True, timeout=300, env=env)
+    assert made.returncode == 0, made.stderr
+    result = deri("train", "all", "--data", str(data), "--out", str(out), "--epochs", "1")
+    assert result.returncode == 0, result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["dataset"]["instances"]["train"] > 0
+    for net, loss in (("gpn", "bce"), ("ppn", "mse_m2"), ("dpn", "bce")):
+        assert np.isfinite(report["nets"][net]["metrics"]["validation"][loss])
+    models = load_models(out, preset="cpu")
+    assert models.map_config.srpm_window_m == json.loads((data / "manifest.json").read_text())["srpm_window_m"]
