@@ -47,7 +47,7 @@ def draw_datagen_scenario(seed: int, max_tries: int = 1000):
         distance, bearing = rng.uniform(*BOX_DISTANCE_RANGE), rng.uniform(-BOX_BEARING, BOX_BEARING)
         box = distance * np.array([np.cos(bearing), np.sin(bearing)])
         end = np.array([rng.uniform(*ROPE_END_AHEAD), rng.uniform(-ROPE_END_LATERAL, ROPE_END_LATERAL)])
-        # The box's near rim is at most 0.1 m from its centre: keep that much rope in hand for the tie.
+        # The tie sits on the box's rim, at least 0.05 m nearer the rope's end than the box's centre.
         if np.linalg.norm(end) > ROPE_END_MAX_RADIUS or np.linalg.norm(box - end) > rope - MIN_SLACK + 0.05:
             continue
         size = tuple(float(rng.uniform(*r)) for r in (BOX_DEPTH_RANGE, BOX_WIDTH_RANGE, BOX_HEIGHT_RANGE))
