@@ -58,7 +58,8 @@ def sample_grasp(rng: np.random.Generator, reach_map: np.ndarray, labels_full: n
     return None
 
 
-def sample_pull(rng: np.random.Generator, grasp: np.ndarray, box_xy: np.ndarray, settings: Settings) -> np.ndarray | None:
+def sample_pull(rng: np.random.Generator, grasp: np.ndarray, box_xy: np.ndarray,
+                settings: Settings) -> np.ndarray | None:
     """A pull point for the grasp (see the module's note), or None when none is found."""
     workspace = settings.workspace.shrunk(settings.reach_margin)
     away = grasp[:2] - np.asarray(box_xy)[:2]

@@ -106,7 +106,8 @@ def read_manifest(folder: Path) -> dict | None:
         manifest = json.loads(path.read_bytes())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise UserError(f"{path}: not valid JSON ({exc})") from None
-    missing = [k for k in ("format", "config_hash", "config", "shards") if not isinstance(manifest, dict) or k not in manifest]
+    keys = manifest if isinstance(manifest, dict) else {}
+    missing = [k for k in ("format", "config_hash", "config", "shards") if k not in keys]
     if missing:
         raise UserError(f"{path}: not a datagen manifest, missing {', '.join(missing)}")
     return manifest
