@@ -11,6 +11,7 @@ that neither the truth nor the prediction has in a scene is left out of that sce
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,7 +23,13 @@ from rich.progress import track
 from rich.table import Table
 
 from app.errors import UserError
-from app.perception.segmentation import INDICATOR, OBJECT, ROPE, ColourThresholds, segment
+from app.perception.segmentation import (
+    INDICATOR,
+    OBJECT,
+    ROPE,
+    ColourThresholds,
+    segment,
+)
 from app.perception.state import box_position
 from app.settings import Settings
 
@@ -83,16 +90,17 @@ def perception_eval(
                "shadows": scene.appearance.shadows, "floor": scene.appearance.floor_texture,
                "light": round(scene.appearance.light_diffuse, 3)}
         for name, label in LABELS.items():
-            row[f"iou_{name}"] = iou(p, t, label)
-            row[f"iou_{name}_strict"] = iou(p, t, label, strict=True)
+            row[f"iou_{name}"] = _or_none(iou(p, t, label))
+            row[f"iou_{name}_strict"] = _or_none(iou(p, t, label, strict=True))
         per_scene.append(row)
-        score = np.nanmean([row[f"iou_{n}"] for n in LABELS])
-        if worst is None or score < worst[0]:
+        score = _nan_mean([row[f"iou_{n}"] for n in LABELS])
+        if score is not None and (worst is None or score < worst[0]):
             worst = (score, scene, predicted)
     report = _summary(per_scene, views, scenes, seed)
-    (out / "perception.json").write_text(json.dumps(report, indent=2, allow_nan=False, default=_json_number))
+    (out / "perception.json").write_text(json.dumps(report, indent=2, allow_nan=False))
     _plot_scenes(per_scene, views, out / "perception.png")
-    _plot_worst(worst[1], worst[2], out / "worst_scene.png")
+    if worst is not None:
+        _plot_worst(worst[1], worst[2], out / "worst_scene.png")
     _print_table(report)
     console.print(f"wrote {out / 'perception.json'}, {out / 'perception.png'}, {out / 'worst_scene.png'}")
 
@@ -120,13 +128,18 @@ def _summary(per_scene: list[dict], views: list[ViewResult], scenes: int, seed: 
     return report
 
 
-def _nan_mean(values: list[float]) -> float | None:
-    values = [v for v in values if v == v]
+def _nan_mean(values: list[float | None]) -> float | None:
+    values = [v for v in values if v is not None]
     return float(np.mean(values)) if values else None
 
 
-def _json_number(value):
-    return None if value != value else float(value)
+def _or_none(value: float) -> float | None:
+    """JSON has no NaN: a label neither the truth nor the prediction has is null."""
+    return None if math.isnan(value) else value
+
+
+def _or_nan(value: float | None) -> float:
+    return float("nan") if value is None else value
 
 
 def _print_table(report: dict) -> None:
@@ -147,7 +160,7 @@ def _print_table(report: dict) -> None:
 
 
 def _fmt(value, digits: int = 3) -> str:
-    return "-" if value is None or value != value else f"{value:.{digits}f}"
+    return "-" if value is None or math.isnan(value) else f"{value:.{digits}f}"
 
 
 def _plot_scenes(per_scene: list[dict], views: list[ViewResult], path: Path) -> None:
@@ -160,7 +173,7 @@ def _plot_scenes(per_scene: list[dict], views: list[ViewResult], path: Path) -> 
     seeds = [r["seed"] for r in per_scene]
     for offset, (name, colour) in zip((-0.27, 0, 0.27), (("rope", "darkorange"), ("object", "green"),
                                                           ("indicator", "magenta"))):
-        ax_iou.bar(np.arange(len(seeds)) + offset, [r[f"iou_{name}"] for r in per_scene], width=0.27,
+        ax_iou.bar(np.arange(len(seeds)) + offset, [_or_nan(r[f"iou_{name}"]) for r in per_scene], width=0.27,
                    color=colour, label=f"{name} (goal {GOALS['iou_' + name]:.2f})")
     ax_iou.set_xticks(np.arange(len(seeds)), [str(s) for s in seeds], fontsize=6, rotation=90)
     ax_iou.set_ylim(0, 1.02)

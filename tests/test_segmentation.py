@@ -12,7 +12,14 @@ import pytest
 from app.cli_perception import iou
 from app.errors import UserError
 from app.hardware.interfaces import Frame
-from app.perception.segmentation import INDICATOR, OBJECT, ROPE, ColourThresholds, NoDepthData, segment
+from app.perception.segmentation import (
+    INDICATOR,
+    OBJECT,
+    ROPE,
+    ColourThresholds,
+    NoDepthData,
+    segment,
+)
 from app.perception.state import box_position, perceive
 from sim_fakes.appearance import PLAIN, draw_appearance
 from sim_fakes.ground_truth import random_scene
@@ -110,10 +117,23 @@ def test_an_all_holes_frame_is_an_error_not_nan(settings):
     assert segment(blind, THRESHOLDS).shape == blind.depth_m.shape
 
 
+def test_iou_counts_every_truth_pixel_but_forgives_the_outer_ring():
+    truth = np.zeros((20, 20), dtype=np.uint8)
+    truth[5:10, 5:10] = OBJECT
+    grown = np.zeros_like(truth)
+    grown[4:11, 4:11] = OBJECT  # one pixel too big all round
+    assert iou(grown, truth, OBJECT) == 1.0
+    assert iou(grown, truth, OBJECT, strict=True) == pytest.approx(25 / 49)
+    shrunk = np.zeros_like(truth)
+    shrunk[6:9, 6:9] = OBJECT  # every missed truth pixel counts
+    assert iou(shrunk, truth, OBJECT) == pytest.approx(9 / 25)
+    assert np.isnan(iou(truth, truth, INDICATOR))  # neither has it: left out of the mean
+
+
 def deri(*args):
     env = dict(os.environ, MUJOCO_GL="egl")
     return subprocess.run([sys.executable, "-c", "from app.cli import main; main()", *args],
-                          capture_output=True, text=True, env=env, timeout=300)
+                          check=False, capture_output=True, text=True, env=env, timeout=300)
 
 
 def test_perception_eval_writes_its_report(tmp_path):

@@ -302,7 +302,7 @@ def pixels(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return flat // mask.shape[1], flat % mask.shape[1]
 
 
-def _without_faint_floor(box: np.ndarray, colour: np.ndarray, hsv: np.ndarray, height: "_HeightAboveGround"):
+def _without_faint_floor(box: np.ndarray, colour: np.ndarray, hsv: np.ndarray, height: _HeightAboveGround):
     """Where the floor itself shows the box's colour (many box-coloured pixels at ground level), the
     floor next to the box joins the box's region; then the box's faintly coloured pixels count only
     where they stand above the ground, its strongly coloured ones by their colour."""
@@ -320,7 +320,7 @@ def _without_faint_floor(box: np.ndarray, colour: np.ndarray, hsv: np.ndarray, h
     return _big_regions(out, MIN_REGION_PIXELS[OBJECT])
 
 
-def _shadowed_sides(box: np.ndarray, hsv: np.ndarray, height: "_HeightAboveGround", masks: dict) -> np.ndarray:
+def _shadowed_sides(box: np.ndarray, hsv: np.ndarray, height: _HeightAboveGround, masks: dict) -> np.ndarray:
     """Box faces turned from the light can be too dark for any colour (a few levels of chroma under
     the camera's noise): next to the box found by colour, dark pixels standing above the ground are box."""
     if not box.any():

@@ -9,7 +9,15 @@ import numpy as np
 
 from app.hardware.interfaces import Frame
 from app.perception import geometry
-from app.perception.segmentation import INDICATOR, OBJECT, ROPE, ColourThresholds, largest_region, pixels, segment
+from app.perception.segmentation import (
+    INDICATOR,
+    OBJECT,
+    ROPE,
+    ColourThresholds,
+    largest_region,
+    pixels,
+    segment,
+)
 from calibration.agent_calibration import AgentCalibration
 
 MIN_ROPE_PIXELS = 30  # fewer than this and the rope counts as out of view
