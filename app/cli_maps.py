@@ -40,7 +40,7 @@ def maps(
             if view.box_base is None:
                 raise UserError(f"agent {i} does not see the box in world {seed}; try another --seed")
             target = (np.linalg.inv(agent.calibration.T_world_base) @ np.array([*rig.target_world, 0.0, 1.0]))[:2]
-            m = make_maps(frame, segment(frame, thresholds), agent.calibration, view.box_base, target, config)
+            m = make_maps(frame, segment(frame, thresholds, agent.calibration), agent.calibration, view.box_base, target, config)
             per_agent.append(m)
             frames.append(frame.rgb)
             arrays.update({f"agent{i}_{k}": getattr(m, k) for k in ("depth", "labels", "reach", "rpm", "srpm")})

@@ -14,10 +14,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from app.errors import UserError
 from app.hardware.interfaces import Frame, Intrinsics
 from app.perception import geometry
-from app.perception.segmentation import INDICATOR, OBJECT, OTHER, ROPE
+from app.perception.segmentation import INDICATOR, OBJECT, OTHER, ROPE, NoDepthData
 from app.workspace import UR5E_SHOULDER
 from calibration.agent_calibration import AgentCalibration
 
@@ -26,10 +25,6 @@ GRASP = 4  # the grasping point, drawn into s by the policy (Section III-C)
 # A cell takes the first label (in this order) that covers at least this fraction of it: the
 # indicator and the rope are thin or small at 3-4 m and would vanish under a majority vote.
 LABEL_COVER = ((INDICATOR, 0.05), (OBJECT, 0.15), (ROPE, 0.08))
-
-
-class NoDepthData(UserError):
-    """A frame without a single valid depth pixel: a covered, blinded or unplugged camera."""
 
 
 @dataclass(frozen=True)
