@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -141,7 +141,8 @@ def load_models(folder: Path, preset: str | None = None, map_config: MapConfig |
             if metas[net][key] != first[key]:
                 raise UserError(f"{checkpoint_path(folder, net)}: {key} {metas[net][key]} differs from gpn.pt's "
                                 f"{first[key]}; retrain them together with `{train_command('all', folder, first['preset'])}`")
-    stored = MapConfig(**first["map_config"])
+    known = {f.name for f in fields(MapConfig)}
+    stored = MapConfig(**{k: v for k, v in first["map_config"].items() if k in known})
     if map_config is not None and (map_config.size, map_config.srpm_window_m) != (stored.size, stored.srpm_window_m):
         raise UserError(f"{checkpoint_path(folder, 'gpn')}: trained on {stored.size} x {stored.size} maps with a "
                         f"{stored.srpm_window_m} m S-RPM window, but the maps here are {map_config.size} x "

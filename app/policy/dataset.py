@@ -11,7 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Callable
 
@@ -179,5 +179,14 @@ def open_dataset(folder: Path, map_size: int, preset_name: str, max_instances: i
             raise UserError(f"{manifest_path}: no grasped {name} instances"
                             f"{' within --max-instances' if max_instances else ''}; generate more data")
     info = DatasetInfo(folder, manifest_sha, str(manifest.get("software_version", "unknown")),
-                       MapConfig(size=map_size, srpm_window_m=window_m))
+                       _map_config(manifest, map_size, window_m))
     return splits, info
+
+
+def _map_config(manifest: dict, map_size: int, window_m: float) -> MapConfig:
+    """The maps' configuration the data was made with (datagen records it whole: the blob width of the
+    labels and the reach of r must be the policy's too), else the defaults at the manifest's size."""
+    described = manifest.get("config", {}).get("map_config", {}) if isinstance(manifest.get("config"), dict) else {}
+    known = {f.name for f in fields(MapConfig)}
+    values = {k: v for k, v in described.items() if k in known} if isinstance(described, dict) else {}
+    return MapConfig(**{**values, "size": map_size, "srpm_window_m": window_m})

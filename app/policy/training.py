@@ -139,10 +139,10 @@ def _criterion(net: str) -> nn.Module:
     return nn.MSELoss() if net == "ppn" else nn.BCEWithLogitsLoss()
 
 
-def _progress(console: Console, disable: bool) -> Progress:
+def _progress(console: Console, disable: bool, transient: bool = False) -> Progress:
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                     TextColumn("{task.fields[rate]:>6.0f} samples/s"), TextColumn("loss {task.fields[loss]:.3g}"),
-                    TimeElapsedColumn(), TimeRemainingColumn(), console=console, disable=disable, transient=False)
+                    TimeElapsedColumn(), TimeRemainingColumn(), console=console, disable=disable, transient=transient)
 
 
 def train_net(net: str, splits: dict[str, SplitData], info: DatasetInfo, preset: Preset, opts: TrainOptions,
@@ -252,8 +252,11 @@ def run_training(nets: list[str], data: Path, preset_name: str, out: Path, opts:
     ctx = start_distributed(opts.device)
     try:
         if ctx.is_main:
-            out.mkdir(parents=True, exist_ok=True)
-        with _progress(console, disable=not ctx.is_main) as progress:
+            try:
+                out.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise UserError(f"cannot write to --out {out}: {exc.strerror or exc}") from None
+        with _progress(console, disable=not ctx.is_main, transient=True) as progress:
             task = progress.add_task(f"reading {data}", total=None, rate=0.0, loss=math.nan)
             splits, info = open_dataset(data, preset.map_size, preset.name, opts.max_instances,
                                         on_shard=lambda done, total: progress.update(task, completed=done, total=total))
