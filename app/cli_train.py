@@ -60,7 +60,9 @@ def results_table(report: dict) -> Table:
     for col in ("net", "measure", "train", "validation", "test", "best epoch", "epochs", "time"):
         table.add_column(col, justify="right")
     # PPN: MSE is per coordinate (m²); RMSE its root (m); mean error the mean 3-D distance (m).
-    measures = {"bce": "BCE", "mse_m2": "MSE m²", "rmse_m": "RMSE m", "mean_error_m": "mean error m"}
+    # GPN/DPN: the BCE floor is the soft targets' own entropy, the lowest BCE any net can reach.
+    measures = {"bce": "BCE", "bce_floor": "BCE floor", "mse_m2": "MSE m²", "rmse_m": "RMSE m",
+                "mean_error_m": "mean error m"}
     for net, r in report["nets"].items():
         keys = [k for k in measures if k in r["metrics"]["train"]]
         for i, key in enumerate(keys):

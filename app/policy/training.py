@@ -20,6 +20,7 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only: no display on lab servers or CI
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import torch.distributed as dist  # noqa: E402
@@ -117,7 +118,9 @@ def evaluate(model: nn.Module, net: str, split: SplitData, info: DatasetInfo, ba
         return {}
     mine = list(range(ctx.rank, len(split), ctx.world_size))
     model.eval()
-    loss_sum, distance_sum = 0.0, 0.0  # per-instance mean loss; PPN also the Euclidean error
+    # Per-instance mean loss; PPN also the Euclidean error; GPN/DPN also the BCE's floor, the targets'
+    # own entropy (soft blobs cannot be matched below it; 0.0025 for sigma-1 blobs at w = 64).
+    loss_sum, second_sum = 0.0, 0.0
     with torch.no_grad():
         for x, y in _loader(split, net, info, batch_size, mine, workers):
             out = model(x.to(ctx.device))
@@ -125,14 +128,15 @@ def evaluate(model: nn.Module, net: str, split: SplitData, info: DatasetInfo, ba
             if net == "ppn":
                 squared = ((out - y) ** 2).sum(dim=1)
                 loss_sum += float(squared.sum()) / 3  # MSELoss averages over the 3 coordinates
-                distance_sum += float(squared.sqrt().sum())
+                second_sum += float(squared.sqrt().sum())
             else:
                 bce = nn.functional.binary_cross_entropy_with_logits(out, y, reduction="none")
                 loss_sum += float(bce.mean(dim=(1, 2)).sum())
-    loss_sum, distance_sum, n = ctx.sum([loss_sum, distance_sum, float(len(mine))])
+                second_sum += float(nn.functional.binary_cross_entropy(y, y, reduction="none").mean(dim=(1, 2)).sum())
+    loss_sum, second_sum, n = ctx.sum([loss_sum, second_sum, float(len(mine))])
     if net == "ppn":
-        return {"mse_m2": loss_sum / n, "rmse_m": math.sqrt(loss_sum / n), "mean_error_m": distance_sum / n}
-    return {"bce": loss_sum / n}
+        return {"mse_m2": loss_sum / n, "rmse_m": math.sqrt(loss_sum / n), "mean_error_m": second_sum / n}
+    return {"bce": loss_sum / n, "bce_floor": second_sum / n}
 
 
 def _criterion(net: str) -> nn.Module:
@@ -153,7 +157,7 @@ def train_net(net: str, splits: dict[str, SplitData], info: DatasetInfo, preset:
     patience = opts.patience or preset.patience
     torch.manual_seed(opts.seed)  # every rank builds the same weights; DDP also broadcasts rank 0's
     model = build_net(net, preset).to(ctx.device)
-    trained = DistributedDataParallel(model, device_ids=[ctx.device] if ctx.device.type == "cuda" else None) \
+    wrapped = DistributedDataParallel(model, device_ids=[ctx.device] if ctx.device.type == "cuda" else None) \
         if ctx.world_size > 1 else model
     optimizer = torch.optim.AdamW(model.parameters(), lr=opts.lr or preset.lr, weight_decay=preset.weight_decay)
     criterion = _criterion(net)
@@ -173,11 +177,11 @@ def train_net(net: str, splits: dict[str, SplitData], info: DatasetInfo, preset:
             if isinstance(sampler, DistributedSampler):
                 sampler.set_epoch(epoch)
             task = progress.add_task(f"{net} epoch {epoch}/{epochs}", total=len(loader), rate=0.0, loss=math.nan)
-            trained.train()
+            wrapped.train()
             loss_sum, count, t0 = 0.0, 0, time.perf_counter()
             for x, y in loader:
                 x, y = x.to(ctx.device, non_blocking=True), y.to(ctx.device, non_blocking=True)
-                loss = criterion(trained(x), y)
+                loss = criterion(wrapped(x), y)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()
@@ -190,6 +194,9 @@ def train_net(net: str, splits: dict[str, SplitData], info: DatasetInfo, preset:
             validation = evaluate(model, net, splits["validation"], info, batch, ctx, opts.workers)
             curve["train"].append(loss_sum / count)
             curve["validation"].append(validation[key])
+            if not all(math.isfinite(v) for v in (curve["train"][-1], validation[key])):
+                raise UserError(f"{net}: the loss became {curve['train'][-1]:.3g} (train), {validation[key]:.3g} "
+                                f"(validation) in epoch {epoch}; try a lower --lr than {opts.lr or preset.lr:g}")
             progress.update(task, description=f"{net} epoch {epoch}/{epochs} validation {key} {validation[key]:.4g}")
             if validation[key] < best["loss"]:
                 best = {"loss": validation[key], "epoch": epoch, "state": copy.deepcopy(model.state_dict())}
@@ -219,6 +226,7 @@ def plot_curves(nets: dict[str, dict], path: Path) -> None:
         ax.plot(epochs, report["curve"]["validation"], "s-", label="validation")
         ax.axvline(report["best_epoch"], color="grey", linestyle=":", label="best (kept)")
         ax.set_yscale("log")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_title(f"{net.upper()} {'MSE (m²)' if report['loss'] == 'mse_m2' else 'BCE'}")
         ax.set_xlabel("epoch")
         ax.grid(alpha=0.3)
