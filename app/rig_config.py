@@ -22,6 +22,7 @@ naming the file and the key. Command-line flags override the file (--robot, --ca
 
 from __future__ import annotations
 
+import ipaddress
 import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -222,8 +223,13 @@ def hardware_request(config: RigConfig | None, robot: str | None, camera: str | 
         if record and replay:
             raise UserError("--record and --replay together: a camera either records or replays")
         agents = [replace(agents[0], record=record, replay=replay)]
-    if camera == "fake" and any(a.record or a.replay or a.camera_serial for a in agents):
-        raise UserError("--camera fake renders the simulated world: --serial, --record and --replay are for d455")
+    if camera == "fake":
+        if any(a.record or a.replay or a.camera_serial for a in agents):
+            raise UserError("--camera fake renders the simulated world: --serial, --record and --replay are for d455")
+        for a in agents:  # the simulated world tells the emulated gripper about its ropes: no real URCap
+            if not _loopback(a.host):
+                raise UserError(f"--camera fake runs against emulated controllers (deri sim-controller) on "
+                                f"loopback addresses such as 127.0.0.2, not {a.host}")
     hosts_seen = [a.host for a in agents]
     if len(set(hosts_seen)) != len(hosts_seen):
         raise UserError(f"every arm needs its own controller, but hosts repeat: {', '.join(hosts_seen)}")
@@ -231,3 +237,10 @@ def hardware_request(config: RigConfig | None, robot: str | None, camera: str | 
     request = RigRequest(fake=False, robot=robot, camera=camera, n_agents=len(agents), agents=tuple(agents),
                          target_xy=config.target_xy if config else None, confirm=confirm)
     return request, settings
+
+
+def _loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"

@@ -218,6 +218,14 @@ def test_a_bad_rig_config_key_on_the_command_line_is_one_line(tmp_path):
     assert "agents[0].serial" in line and "rig.toml" in line and "camera_serial" in line
 
 
+def test_the_simulated_camera_refuses_a_real_controller(tmp_path):
+    code, out, err = finish(start_deri("run", "--robot", "ur5e", "--host", "192.168.1.10", "--camera", "fake",
+                                       "--out", tmp_path), timeout=30)
+    assert code == 1
+    [line] = error_lines(err)
+    assert "192.168.1.10" in line and "loopback" in line
+
+
 def test_the_example_rig_config_loads_with_its_limits():
     config = load_rig_config(Path(__file__).parents[1] / "configs" / "rig.example.toml")
     assert config.robot == "ur5e" and len(config.agents) == 2
@@ -267,7 +275,7 @@ def test_the_calibrated_camera_not_connected_is_one_line_saying_what_is(tmp_path
     assert "000000000001" in line and "connected" in line  # the cameras present (none, on this machine)
 
 
-def test_a_camera_other_than_the_calibrated_one_is_refused_before_anything_opens(tmp_path, settings):
+def test_a_camera_other_than_the_calibrated_one_is_refused_before_anything_opens(tmp_path):
     from app.rig import open_episode
     from app.rig_config import hardware_request
 

@@ -40,7 +40,6 @@ SAFETY_MODES = {1: "NORMAL", 2: "REDUCED", 3: "PROTECTIVE_STOP", 4: "RECOVERY", 
 ROBOT_RUNNING, RUNTIME_PLAYING = 7, 2
 SAFE_TO_MOVE = (1, 2)  # NORMAL, REDUCED
 POLL_S = 0.004
-FRESH_S = 0.03  # an RTDE package later than this (beyond the stream's usual delay) is not current
 
 
 class ControllerUnreachable(UserError):
@@ -178,7 +177,6 @@ class UR5eArm(Arm):
         self._dashboard = None
         self._closing = threading.Event()
         self._last_stamp, self._last_change = -1.0, time.monotonic()
-        self._stamp_offset = np.inf  # least (our clock - controller's clock) seen: the stream's own delay
         self.protective_stop_at: float | None = None
         # Called at every poll of a move with (T_base_tcp, q): tracking-error checks record the path;
         # a simulated world can follow the arm (see the report on `deri run --robot ur5e --camera fake`).
@@ -213,11 +211,30 @@ class UR5eArm(Arm):
 
     def _note(self, stamp: float) -> None:
         if stamp != self._last_stamp:
-            now = time.monotonic()
-            # The least offset may creep by the two clocks' drift (well under 100 ppm), never jump.
-            creep = 1e-4 * (now - self._last_change) if np.isfinite(self._stamp_offset) else 0.0
-            self._stamp_offset = min(self._stamp_offset + creep, now - stamp)
-            self._last_stamp, self._last_change = stamp, now
+            self._last_stamp, self._last_change = stamp, time.monotonic()
+
+    def _send(self, what: str, command: Callable[[], bool]) -> bool:
+        """Run a ur-rtde command in a helper thread while this one watches the stream: ur-rtde waits
+        for good for a controller that falls silent before acknowledging a command (it releases the
+        GIL meanwhile), so a cable pulled at that moment would otherwise hang the run."""
+        outcome: list = []
+
+        def run() -> None:
+            try:
+                outcome.append(command())
+            except RuntimeError as exc:
+                outcome.append(exc)
+
+        worker = threading.Thread(target=run, name=f"ur5e-{what}-{self.host}", daemon=True)
+        worker.start()
+        while worker.is_alive():
+            worker.join(POLL_S)
+            if worker.is_alive() and self._connection_lost():
+                log.error("UR5e %s fell silent before acknowledging %s; that call is abandoned", self.host, what)
+                raise self._lost()
+        if isinstance(outcome[0], RuntimeError):
+            raise ArmFault(f"the UR5e at {self.host} failed {what}: {outcome[0]}")
+        return outcome[0]
 
     def _connection_lost(self) -> bool:
         if not self._receive.isConnected():
@@ -228,21 +245,6 @@ class UR5eArm(Arm):
     def _lost(self) -> ConnectionLost:
         return ConnectionLost(f"lost the connection to the UR5e at {self.host}: no RTDE data for over "
                               f"{self.config.watchdog_s:g} s; the arm's state is unknown, check it")
-
-    def _await_fresh_data(self) -> None:
-        """Wait until the newest RTDE package is current: a command goes only to a controller heard
-        from just now, because ur-rtde's moveL blocks for good on a silent one. Packages still queued
-        from before a pulled cable are new but late: their stamps fall behind our clock."""
-        first = self._receive.getTimestamp()
-        deadline = time.monotonic() + self.config.watchdog_s
-        while True:
-            stamp = self._receive.getTimestamp()
-            self._note(stamp)
-            if stamp != first and time.monotonic() - stamp - self._stamp_offset < FRESH_S:
-                return
-            if time.monotonic() > deadline:
-                raise self._lost()
-            time.sleep(0.001)
 
     def fault(self) -> ArmFault | None:
         """What keeps the arm from moving now, as the error to raise; None when it may move."""
@@ -300,9 +302,8 @@ class UR5eArm(Arm):
         if should_abort():
             raise self._aborted()
         try:
-            self._await_fresh_data()
             # Asynchronous, so that this loop (not the client's 300 s wait) watches the move.
-            if not self._control.moveL(goal, speed, acceleration, True):
+            if not self._send("moveL", lambda: self._control.moveL(goal, speed, acceleration, True)):
                 raise self.fault() or ArmFault(f"the UR5e at {self.host} refused moveL to {np.round(goal, 4)}")
             self._follow(goal, should_abort)
         except BaseException:
