@@ -179,8 +179,10 @@ def _open_hardware_rig(request: RigRequest, settings) -> Rig:
                 raise UserError(f"agent {spec.name}: no calibration file; set `calibration` in the rig config")
             calibration, extras = load_calibration(spec.calibration)
             spec = _calibrated(spec, extras)
-            camera = D455Camera(spec.camera_serial, D455Settings(), replay=spec.replay, record=spec.record,
-                                clock=clock)
+            # A replay hands out every recorded frame in order, one per read: at the episode's pace,
+            # so each look sees the next frame, however long the arms took in between.
+            camera = D455Camera(spec.camera_serial, D455Settings(real_time=spec.replay is None), replay=spec.replay,
+                                record=spec.record, clock=clock)
             opened.append(camera.close)
             cameras.append(camera)
             calibrations.append(calibration)

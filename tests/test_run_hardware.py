@@ -285,3 +285,29 @@ def test_a_camera_other_than_the_calibrated_one_is_refused_before_anything_opens
     with pytest.raises(UserError, match="camera 000000000002 is asked for, but .*left.json was made with camera "
                                         "000000000001"):
         open_episode(request, settings, 0)
+
+
+def test_a_d455_rig_replays_the_calibrated_cameras_recording_beside_the_emulated_arm(robot, tmp_path):
+    from app.hardware.d455 import D455Camera
+    from app.hardware.realsense_files import synthetic_frames, write_recording
+    from app.hardware.robotiq import RobotiqGripper
+    from app.hardware.ur5e import UR5eArm
+    from app.rig import open_episode
+    from app.rig_config import hardware_request
+
+    write_recording(tmp_path / "left.db3", synthetic_frames(40), serial="000000000001", pace=False)
+    calibration_file(tmp_path / "left.json", "000000000001")
+    config = load_rig_config(d455_config(tmp_path, 'replay = "left.db3"\n'))
+    request, settings = hardware_request(config, None, None, [robot.host], [], None, None)
+    rig = open_episode(request, settings, 0)
+    try:
+        [agent] = rig.agents
+        assert isinstance(agent.arm, UR5eArm) and isinstance(agent.gripper, RobotiqGripper)
+        assert isinstance(agent.camera, D455Camera) and agent.camera.serial == "000000000001"
+        frame = agent.camera.read()
+        assert frame.intrinsics.fx == pytest.approx(50.0) and frame.depth_m.shape == (48, 64)
+        assert np.allclose(rig.target_world, [0.5, 0.0])
+    finally:
+        rig.close()
+    assert robot.state()["commands"][-1] == 255  # closing the rig stopped the arm's script
+
