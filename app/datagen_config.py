@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from app import datagen_actions
+from app import datagen_actions, datagen_scene
 from app.perception.maps import MapConfig
 from app.perception.segmentation import ColourThresholds
 from app.settings import Settings
@@ -50,6 +50,9 @@ class GenerationConfig:
             "map_config": asdict(self.map_config),
             "settings": asdict(self.settings),
             "thresholds": asdict(self.thresholds),
+            "scene": {"box_distance_range": list(datagen_scene.BOX_DISTANCE_RANGE),
+                      "slack_scenes": datagen_scene.SLACK_SCENES, "slack_range": list(datagen_scene.SLACK_RANGE),
+                      "min_slack": datagen_scene.MIN_SLACK},
             "sampler": {"tension_fraction": datagen_actions.TENSION_FRACTION,
                         "min_away_m": datagen_actions.MIN_AWAY_M,
                         "pull_height_range": list(datagen_actions.PULL_HEIGHT_RANGE)},

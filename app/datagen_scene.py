@@ -2,10 +2,15 @@
 
 The paper (Section III-G) generates its data with one robot and frequent resets, the box at random
 distant positions and the environment randomised. Ours: the agent stands at the origin facing +x; the
-box lies 1.0-4.0 m away within 30 degrees of the camera's axis (inside its view, see
-sim_fakes/scenario.py); box dimensions and rope length in the paper's ranges (Section V); the rope
-runs from the box's rim to a free end inside the arm's reach with at least 0.15 m of slack (so a long
-rope to a near box lies in waves); the look is randomised by sim_fakes/appearance.py.
+box lies within 30 degrees of the camera's axis (inside its view, see sim_fakes/scenario.py), at
+most 4 m away; box dimensions and rope length in the paper's ranges (Section V); the rope runs from
+the box's rim to a free end inside the arm's reach; the look is randomised by sim_fakes/appearance.py.
+How far the box lies comes two ways. In most scenes (SLACK_SCENES) the rope has the slack of the
+goal-reaching task's start (0.15-1.0 m; sim_fakes/scenario.py uses 0.3-0.9 m), so the box sits about
+a rope length away (2-4 m) and pulls soon move it. The rest place the box 1-4 m away whatever the
+rope, so near boxes come with the metres of slack a long rope then has: what later steps of an
+episode see, once pulls have brought the box in and left the rope in loops. (A first try with only
+the second way left 47% of the pulls unable to move the box: a slack rope takes them up.)
 
 Data generation is simulation by nature, so this module, like the --fake factory in app/rig.py, is
 one of the few places app/ reaches into sim_fakes/ (imported when a scene is built, not before).
@@ -24,6 +29,8 @@ from app.settings import Settings
 from calibration.agent_calibration import AgentCalibration
 
 BOX_DISTANCE_RANGE = (1.0, 4.0)  # from the agent's base (m)
+SLACK_SCENES = 0.7  # fraction of the scenes drawn by their slack
+SLACK_RANGE = (0.15, 1.0)  # rope length beyond the straight tie-to-end distance in those (m)
 BOX_BEARING = np.radians(30.0)  # off the camera's axis; the view's half angle is about 43 degrees
 ROPE_END_AHEAD = (0.35, 0.70)  # the rope's free end, ahead of the base (m) ...
 ROPE_END_LATERAL = 0.30  # ... and to either side
@@ -44,11 +51,21 @@ def draw_datagen_scenario(seed: int, max_tries: int = 1000):
     rng = np.random.default_rng([seed, 0xDA7A])
     for _ in range(max_tries):
         rope = rng.uniform(*ROPE_LENGTH_RANGE)
-        distance, bearing = rng.uniform(*BOX_DISTANCE_RANGE), rng.uniform(-BOX_BEARING, BOX_BEARING)
-        box = distance * np.array([np.cos(bearing), np.sin(bearing)])
+        bearing = rng.uniform(-BOX_BEARING, BOX_BEARING)
+        u = np.array([np.cos(bearing), np.sin(bearing)])
         end = np.array([rng.uniform(*ROPE_END_AHEAD), rng.uniform(-ROPE_END_LATERAL, ROPE_END_LATERAL)])
+        if rng.random() < SLACK_SCENES:
+            # The box's centre where its distance to the rope's end is the rope less the slack, plus
+            # about the 7 cm from its rim (the tie) to its centre: on the ray along the bearing.
+            reach = rope - rng.uniform(*SLACK_RANGE) + 0.07
+            along = u @ end
+            distance = along + np.sqrt(max(along**2 - end @ end + reach**2, 0.0))
+        else:
+            distance = rng.uniform(*BOX_DISTANCE_RANGE)
+        box = distance * u
         # The tie sits on the box's rim, at least 0.05 m nearer the rope's end than the box's centre.
-        if np.linalg.norm(end) > ROPE_END_MAX_RADIUS or np.linalg.norm(box - end) > rope - MIN_SLACK + 0.05:
+        if (not BOX_DISTANCE_RANGE[0] <= distance <= BOX_DISTANCE_RANGE[1] or np.linalg.norm(end) > ROPE_END_MAX_RADIUS
+                or np.linalg.norm(box - end) > rope - MIN_SLACK + 0.05):
             continue
         size = tuple(float(rng.uniform(*r)) for r in (BOX_DEPTH_RANGE, BOX_WIDTH_RANGE, BOX_HEIGHT_RANGE))
         return Scenario(seed=seed, agents=(AgentPlacement(0.0, 0.0, 0.0),), box_size=size,
