@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -156,10 +157,10 @@ def open_episode(request: RigRequest, settings, seed: int) -> Rig:
         from sim_fakes.rig import build_world_following_rig
 
         return build_world_following_rig(request, seed, settings)
-    return _open_hardware_rig(request, settings)
+    return _open_hardware_rig(request, settings, seed)
 
 
-def _open_hardware_rig(request: RigRequest, settings) -> Rig:
+def _open_hardware_rig(request: RigRequest, settings, seed: int) -> Rig:
     """UR5e arms with their Robotiq grippers, and a D455 (or its recording) per agent, each with the
     calibration file `deri calibrate` wrote for it. Cameras open first: a missing camera is found
     before any control script runs on an arm."""
@@ -182,7 +183,7 @@ def _open_hardware_rig(request: RigRequest, settings) -> Rig:
             # A replay hands out every recorded frame in order, one per read: at the episode's pace,
             # so each look sees the next frame, however long the arms took in between.
             camera = D455Camera(spec.camera_serial, D455Settings(real_time=spec.replay is None), replay=spec.replay,
-                                record=spec.record, clock=clock)
+                                record=_episode_recording(spec.record, seed), clock=clock)
             opened.append(camera.close)
             cameras.append(camera)
             calibrations.append(calibration)
@@ -196,6 +197,15 @@ def _open_hardware_rig(request: RigRequest, settings) -> Rig:
         raise
     return Rig(agents=agents, clock=clock, target_world=np.array(request.target_xy, dtype=float),
                confirm=request.confirm)
+
+
+def _episode_recording(path: str | None, seed: int) -> str | None:
+    """FILE.db3 -> FILE-seed0007.db3: every episode opens its camera anew, and must not overwrite
+    the recording of the one before."""
+    if path is None:
+        return None
+    p = Path(path)
+    return str(p.with_name(f"{p.stem}-seed{seed:04d}{p.suffix}"))
 
 
 def _calibrated(spec: AgentSpec, extras: dict) -> AgentSpec:
