@@ -168,16 +168,12 @@ def _open_hardware_rig(request: RigRequest, settings, seed: int) -> Rig:
     from app.hardware.ur5e import open_ur5e_agent
     from calibration.files import load_calibration
 
-    if request.target_xy is None:
-        raise UserError("a run on real cameras needs the target: set target_xy in the rig config")
     clock = WallClock()
     opened: list[Callable[[], None]] = []
     agents = []
     try:
         cameras, calibrations, specs = [], [], []
-        for spec in request.agents:
-            if spec.calibration is None:
-                raise UserError(f"agent {spec.name}: no calibration file; set `calibration` in the rig config")
+        for spec in request.agents:  # app.rig_config.hardware_request saw to target and calibration files
             calibration, extras = load_calibration(spec.calibration)
             spec = _calibrated(spec, extras)
             # A replay hands out every recorded frame in order, one per read: at the episode's pace,

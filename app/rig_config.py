@@ -201,6 +201,9 @@ def hardware_request(config: RigConfig | None, robot: str | None, camera: str | 
     """The rig request and settings for a run on UR5e arms: the config file's, with the flags over it."""
     robot = robot or (config.robot if config else None)
     camera = camera or (config.camera if config else None)
+    if robot is None or camera is None:
+        missing = "--robot ur5e" if robot is None else "--camera d455|fake"
+        raise UserError(f"say which {'robot' if robot is None else 'camera'}: {missing}, or set it in the rig config")
     if robot != "ur5e":
         raise UserError(f"--robot {robot!r} is not supported; the supported robot is ur5e")
     if camera not in CAMERAS:
@@ -230,6 +233,15 @@ def hardware_request(config: RigConfig | None, robot: str | None, camera: str | 
             if not _loopback(a.host):
                 raise UserError(f"--camera fake runs against emulated controllers (deri sim-controller) on "
                                 f"loopback addresses such as 127.0.0.2, not {a.host}")
+    if camera == "d455":
+        where = config.path if config else "--config rig.toml"
+        if config is None or config.target_xy is None:
+            raise UserError(f"--camera d455 needs the target in the world frame: target_xy in {where} "
+                            "(see configs/rig.example.toml)")
+        for a in agents:
+            if a.calibration is None:
+                raise UserError(f"--camera d455 needs each agent's calibration file (deri calibrate): set "
+                                f"calibration for agent {a.name} in {where}")
     hosts_seen = [a.host for a in agents]
     if len(set(hosts_seen)) != len(hosts_seen):
         raise UserError(f"every arm needs its own controller, but hosts repeat: {', '.join(hosts_seen)}")

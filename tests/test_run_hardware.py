@@ -218,6 +218,17 @@ def test_a_bad_rig_config_key_on_the_command_line_is_one_line(tmp_path):
     assert "agents[0].serial" in line and "rig.toml" in line and "camera_serial" in line
 
 
+def test_real_cameras_need_the_target_and_every_agents_calibration(tmp_path):
+    from app.rig_config import hardware_request
+
+    no_target = rig_toml(tmp_path, 'camera = "d455"\n[[agents]]\nhost = "127.0.0.2"\ncalibration = "a.json"\n')
+    with pytest.raises(UserError, match="target_xy"):
+        hardware_request(load_rig_config(no_target), "ur5e", None, [], [], None, None)
+    no_file = rig_toml(tmp_path, 'camera = "d455"\ntarget_xy = [1, 0]\n[[agents]]\nhost = "127.0.0.2"\n')
+    with pytest.raises(UserError, match="calibration for agent agent0"):
+        hardware_request(load_rig_config(no_file), "ur5e", None, [], [], None, None)
+
+
 def test_the_simulated_camera_refuses_a_real_controller(tmp_path):
     code, out, err = finish(start_deri("run", "--robot", "ur5e", "--host", "192.168.1.10", "--camera", "fake",
                                        "--out", tmp_path), timeout=30)
