@@ -1,10 +1,11 @@
 """Network size presets: `cpu` trains all three nets on one 2-core machine, `paper` is full ResNet-34.
 
-The paper does not state its map side w; `paper` takes 128 (the full-width encoder is GPU work at any
-w). `cpu` keeps the ResNet-34 depth layout [3, 4, 6, 3] but quarters its width and works on 64 x 64
-maps: measured here, a width-16 encoder at 64 x 64 costs about 3 ms per sample and step on 2 cores,
-against 198 ms for width 64 at 128 x 128 (ENVIRONMENT.md), so 16,000 training instances take about a
-minute per net and epoch. Run `benchmarks/training_speed.py` for the current figures.
+The paper does not state its map side w. Both presets take 64, the maps `deri datagen` writes, so one
+dataset trains either. `paper` is the full-width ResNet-34 (26.7 M parameters for GPN/DPN, 21.4 M for
+PPN): GPU work. `cpu` keeps the ResNet-34 depth layout [3, 4, 6, 3] at a quarter of its width (1.6 M /
+1.4 M parameters): measured here on 2 idle cores, a training step costs about 3.6 ms per sample for
+GPN/DPN and 2.5 ms for PPN, so 16,000 training instances take about a minute per net and epoch. Run
+`benchmarks/training_speed.py` for the current figures.
 """
 
 from __future__ import annotations
@@ -41,11 +42,11 @@ class Preset:
 
 PRESETS: dict[str, Preset] = {
     # Stride-16 features are 4 x 4 at w = 64, so the DeepLabV3+ rates (6, 12, 18) for 33 x 33 become
-    # (1, 2, 3): the same fractions of the feature map.
+    # (1, 2, 3): about the same fractions of the feature map.
     "cpu": Preset(name="cpu", map_size=64, width=16, aspp_channels=64, aspp_rates=(1, 2, 3),
                   low_level_channels=16, decoder_channels=32, mlp_hidden=128,
                   batch_size=32, lr=1e-3, weight_decay=1e-4, epochs=15, patience=4),
-    "paper": Preset(name="paper", map_size=128, width=64, aspp_channels=256, aspp_rates=(2, 4, 6),
+    "paper": Preset(name="paper", map_size=64, width=64, aspp_channels=256, aspp_rates=(1, 2, 3),
                     low_level_channels=48, decoder_channels=256, mlp_hidden=256,
                     batch_size=64, lr=1e-3, weight_decay=1e-4, epochs=50, patience=8),
 }
