@@ -250,6 +250,19 @@ def _merge_report(out: Path, report: dict) -> dict:
     return report
 
 
+def _on_every_rank(ctx: Distributed, step):
+    """Run a step that may fail on some ranks only (a path missing on one node): all ranks stop together
+    rather than the others waiting for a collective that never comes."""
+    error = None
+    try:
+        result = step()
+    except UserError as exc:
+        error = exc
+    if ctx.sum([1.0 if error else 0.0])[0] > 0:
+        raise error or UserError("another training process stopped; see its message (rank 0 prints it)")
+    return result
+
+
 def run_training(nets: list[str], data: Path, preset_name: str, out: Path, opts: TrainOptions,
                  console: Console) -> dict | None:
     """Train `nets` in turn on the dataset; returns the report on rank 0 (None on other ranks)."""
@@ -259,15 +272,21 @@ def run_training(nets: list[str], data: Path, preset_name: str, out: Path, opts:
         raise UserError(f"unknown net {unknown[0]!r}; choose gpn, ppn, dpn or all")
     ctx = start_distributed(opts.device)
     try:
-        if ctx.is_main:
-            try:
-                out.mkdir(parents=True, exist_ok=True)
-            except OSError as exc:
-                raise UserError(f"cannot write to --out {out}: {exc.strerror or exc}") from None
-        with _progress(console, disable=not ctx.is_main, transient=True) as progress:
-            task = progress.add_task(f"reading {data}", total=None, rate=0.0, loss=math.nan)
-            splits, info = open_dataset(data, preset.map_size, preset.name, opts.max_instances,
-                                        on_shard=lambda done, total: progress.update(task, completed=done, total=total))
+        def make_out() -> None:
+            if ctx.is_main:
+                try:
+                    out.mkdir(parents=True, exist_ok=True)
+                except OSError as exc:
+                    raise UserError(f"cannot write to --out {out}: {exc.strerror or exc}") from None
+
+        def read() -> tuple[dict[str, SplitData], DatasetInfo]:
+            with _progress(console, disable=not ctx.is_main, transient=True) as progress:
+                task = progress.add_task(f"reading {data}", total=None, rate=0.0, loss=math.nan)
+                return open_dataset(data, preset.map_size, preset.name, opts.max_instances,
+                                    on_shard=lambda done, total: progress.update(task, completed=done, total=total))
+
+        _on_every_rank(ctx, make_out)
+        splits, info = _on_every_rank(ctx, read)
         dataset_meta = {"folder": str(data), "manifest_sha256": info.manifest_sha256,
                         "software_version": info.software_version,
                         "instances": {name: len(splits[name]) for name in SPLITS}}
