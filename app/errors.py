@@ -5,9 +5,3 @@ class UserError(Exception):
     """A problem with the user's input or setup (bad flag, unreachable host, bad file)."""
 
     exit_code = 1
-
-
-class NotAvailableYet(UserError):
-    """A requested mode exists in the CLI but its adapters are not built yet."""
-
-    exit_code = 2

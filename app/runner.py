@@ -58,18 +58,21 @@ def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds:
                  console: Console, human_timeout: float = DEFAULT_TIMEOUT_S, session: Session | None = None) -> dict:
     """Run the episodes into `out`; for a study session (out is its folder) append to its log with
     an fsync per event, keep the frames, and summarise every episode the session has finished."""
-    if session is None:
-        clear_outputs(out)
     results: list[EpisodeResult] = []
     reach = settings.workspace.horizontal_reach(settings.grasp_height)
+    # A wrong host or an absent camera fails here, before a previous run's files are removed.
+    pending: Rig | None = open_episode(request, settings, seeds[0])
     try:
+        if session is None:
+            clear_outputs(out)
         with EventLog(out / "events.jsonl", fsync=session is not None) as log, Progress(
             TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
             TimeElapsedColumn(), console=console, transient=True, disable=len(seeds) == 1,
         ) as progress:
             bar = progress.add_task("episodes", total=len(seeds))
             for seed in seeds:
-                with open_episode(request, settings, seed) as rig:
+                rig, pending = pending or open_episode(request, settings, seed), None
+                with rig:
                     result = run_episode(rig, policy, settings, seed, log,
                                          on_step=lambda rec, seed=seed: console.print(describe_step(seed, rec)),
                                          turns=turn_taking_for(rig, request, human_timeout),
@@ -83,6 +86,8 @@ def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds:
                               f"final offset {result.final_offset:.3f} m")
                 progress.advance(bar)
     finally:  # on any way out, keep what the finished episodes showed
+        if pending is not None:
+            pending.close()
         if session is not None:
             summary = summarise_episodes(session.episodes()[0])
         else:

@@ -83,12 +83,17 @@ def test_unwritable_out_is_refused(tmp_path):
     assert "cannot write to --out" in result.stderr
 
 
-def test_real_hardware_is_not_available_yet_and_says_so():
-    result = deri("run", "--robot", "ur5e", "--camera", "d455")
-    assert result.returncode == 2
+def test_hardware_without_hosts_says_what_is_missing_and_keeps_the_last_run(fake_run):
+    out, _ = fake_run
+    before = sorted(p.name for p in out.iterdir())
+    result = deri("run", "--robot", "ur5e", "--camera", "d455", "--out", str(out))
+    assert result.returncode == 1
     assert "Traceback" not in result.stderr
     lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and "not built yet" in lines[0]
+    assert len(lines) == 1 and "--host" in lines[0]
+    unreachable = deri("run", "--robot", "ur5e", "--host", "127.0.0.249", "--camera", "fake", "--out", str(out))
+    assert unreachable.returncode == 1 and "127.0.0.249" in unreachable.stderr
+    assert set(before) <= {p.name for p in out.iterdir()}  # the previous run's files are all still there
 
 
 def test_ctrl_c_stops_cleanly_and_keeps_what_was_logged(tmp_path):
