@@ -18,6 +18,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from app.datagen_store import file_sha256
 from app.errors import UserError
 from app.perception.maps import MapConfig
 from app.policy.encoding import training_pair
@@ -30,14 +31,6 @@ FLAG_KEYS = ("grasped", "split")
 SCALAR_KEYS = ("map_size", "srpm_window_m")
 SHARD_KEYS = MAP_KEYS + tuple(VECTOR_KEYS) + FLAG_KEYS + SCALAR_KEYS
 KEPT_KEYS = MAP_KEYS + tuple(VECTOR_KEYS)
-
-
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 @dataclass(frozen=True)

@@ -21,8 +21,8 @@ import torch
 
 from app.perception.maps import GRASP, MapConfig, SRPMWindow, pixel_blob, rpm_map
 
-# Depth in metres over 4: the cameras here see the floor at 1-4 m, so inputs stay near [0, 1];
-# 0 (no depth data) stays 0.
+# Depth in metres over 4: in generated data the valid depth lies between 0.3 and 6 m, median 1.7 m,
+# so inputs stay near [0, 1.5]; 0 (no depth data) stays 0.
 DEPTH_SCALE_M = 4.0
 # RPM entries and pull coordinates are base-frame metres; the S-RPM window is 2 m, so /2 keeps them ~1.
 POSITION_SCALE_M = 2.0
