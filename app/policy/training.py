@@ -92,13 +92,18 @@ def start_distributed(device: str) -> Distributed:
 
 
 def training_threads(processes_here: int) -> int:
-    """OMP_NUM_THREADS if the user set it, else this machine's cores shared among its processes.
+    """OMP_NUM_THREADS if the user set it; else this machine's cores shared among its processes, or one
+    thread when other work already keeps every core busy.
 
-    Oversubscribed cores are far worse than idle ones: measured here on a loaded 2-core machine, a
-    step took 10x longer on 2 threads than on 1, as each thread waits for the other to be scheduled."""
+    Oversubscribed cores are far worse than idle ones: measured here on a 2-core machine at a load
+    average of 8.6, a GPN step took 34 ms per sample on 2 threads and 6.4 ms on 1, as each thread
+    waits for the other to be scheduled (benchmarks/training_speed.py --threads 1 / 2)."""
     if os.environ.get("OMP_NUM_THREADS", "").isdigit() and int(os.environ["OMP_NUM_THREADS"]) > 0:
         return int(os.environ["OMP_NUM_THREADS"])
-    return max(1, len(os.sched_getaffinity(0)) // max(1, processes_here))
+    cores = len(os.sched_getaffinity(0))
+    if os.getloadavg()[0] >= cores:
+        return 1
+    return max(1, cores // max(1, processes_here))
 
 
 def stop_distributed() -> None:
@@ -271,6 +276,9 @@ def run_training(nets: list[str], data: Path, preset_name: str, out: Path, opts:
     if unknown:
         raise UserError(f"unknown net {unknown[0]!r}; choose gpn, ppn, dpn or all")
     ctx = start_distributed(opts.device)
+    if ctx.is_main:
+        threads = "" if ctx.device.type == "cuda" else f", {torch.get_num_threads()} thread(s) each"
+        console.print(f"training on {ctx.device}, {ctx.world_size} process(es){threads}", highlight=False)
     try:
         def make_out() -> None:
             if ctx.is_main:
