@@ -9,7 +9,6 @@ from __future__ import annotations
 import sys
 from enum import Enum
 from pathlib import Path
-from typing import Optional
 
 import typer
 from rich.console import Console
@@ -30,12 +29,12 @@ def train(
     data: Path = typer.Option(..., "--data", help="Dataset folder written by `deri datagen`."),
     preset: str = typer.Option("cpu", "--preset", help="Network size: cpu (trains on this machine) or paper."),
     out: Path = typer.Option(Path("models/cpu"), "--out", help="Folder for <net>.pt, report.json, curves.png."),
-    epochs: Optional[int] = typer.Option(None, "--epochs", min=1, help="Most epochs (default: the preset's)."),
-    batch_size: Optional[int] = typer.Option(None, "--batch-size", min=1, help="Batch size per process."),
-    lr: Optional[float] = typer.Option(None, "--lr", min=0.0, help="AdamW learning rate (default: the preset's)."),
-    patience: Optional[int] = typer.Option(None, "--patience", min=1,
+    epochs: int | None = typer.Option(None, "--epochs", min=1, help="Most epochs (default: the preset's)."),
+    batch_size: int | None = typer.Option(None, "--batch-size", min=1, help="Batch size per process."),
+    lr: float | None = typer.Option(None, "--lr", min=0.0, help="AdamW learning rate (default: the preset's)."),
+    patience: int | None = typer.Option(None, "--patience", min=1,
                                            help="Stop after this many epochs without a better validation loss."),
-    max_instances: Optional[int] = typer.Option(None, "--max-instances", min=1,
+    max_instances: int | None = typer.Option(None, "--max-instances", min=1,
                                                 help="Use only the first N grasped instances, for a quick run."),
     workers: int = typer.Option(0, "--workers", min=0, help="DataLoader worker processes per training process."),
     device: str = typer.Option("auto", "--device", help="auto, cpu or cuda."),

@@ -16,6 +16,7 @@ import argparse
 import os
 import statistics
 import time
+from functools import partial
 
 import numpy as np
 import torch
@@ -58,6 +59,17 @@ def sync(device: torch.device) -> None:
         torch.cuda.synchronize()
 
 
+def training_step(net: torch.nn.Module, optimizer, criterion, x: torch.Tensor, y: torch.Tensor):
+    def step() -> None:
+        loss = criterion(net(x), y)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        sync(x.device)
+
+    return step
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="cpu")
@@ -94,15 +106,8 @@ def main() -> None:
         x, y = encoding.training_pair(name, data, config)
         x, y = x.to(device), y.to(device)
 
-        def step() -> None:
-            loss = criterion(net(x), y)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            sync(device)
-
-        step_s, step_cpu_s = (t / batch for t in timed(step, args.steps))
-        inputs_s = timed(lambda: encoding.training_pair(name, data, config), args.steps)[0] / batch
+        step_s, step_cpu_s = (t / batch for t in timed(training_step(net, optimizer, criterion, x, y), args.steps))
+        inputs_s = timed(partial(encoding.training_pair, name, data, config), args.steps)[0] / batch
         epoch_s = 16_000 * (step_s + inputs_s)
         total_epoch += epoch_s
         table.add_row(name.upper(), f"{sum(p.numel() for p in net.parameters()):,}", f"{1000 * step_s:.2f}",

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from rich.console import Console
 
 from app.errors import UserError
 from app.perception.maps import MapConfig, SRPMWindow
@@ -23,7 +24,6 @@ from app.policy import encoding
 from app.policy.checkpoints import load_checkpoint, load_models
 from app.policy.dataset import open_dataset
 from app.policy.training import TrainOptions, run_training
-from rich.console import Console
 
 W = 64
 PULL_START = np.array([0.45, 0.0])
