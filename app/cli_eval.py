@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Optional
 
 import typer
 
@@ -20,7 +21,7 @@ def eval_command(
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of episode 0; episode i uses seed+i."),
     workers: int = typer.Option(2, "--workers", min=1, max=64, help="Episodes run at once, one process each."),
     out: Path = typer.Option(Path("runs/eval"), "--out", help="Folder for eval.json, eval.md, plots, episodes/."),
-    models: Path = typer.Option(Path("models/cpu"), "--models", help="Checkpoints of the learned methods."),
+    models: Optional[Path] = typer.Option(None, "--models", help="Checkpoints of the learned methods [default: the shipped models/cpu]."),
     episode_plots: bool = typer.Option(True, "--episode-plots/--no-episode-plots",
                                        help="A top-down PNG per episode under episodes/<method>/."),
 ) -> None:
@@ -28,7 +29,7 @@ def eval_command(
     from app.cli import _prepare_out, console
     from app.evaluation import evaluate
     from app.evaluation_report import results_table
-    from app.policy.registry import parse_methods
+    from app.policy.registry import DEFAULT_MODELS, parse_methods
     from app.tasks import get_task
 
     if not fake:
@@ -36,7 +37,7 @@ def eval_command(
     get_task(task)  # an unknown name fails before anything is written
     chosen = parse_methods(methods, fake=True)
     out = _prepare_out(out)
-    summary = evaluate(task, chosen, episodes, seed, workers, out, console, models, episode_plots)
+    summary = evaluate(task, chosen, episodes, seed, workers, out, console, models or DEFAULT_MODELS, episode_plots)
     console.print(results_table(summary))
     console.print(f"wrote {out / 'eval.json'}, {out / 'eval.md'}, {out / 'eval_success.png'}, "
                   f"{out / 'eval_offsets.png'} and episodes/ (one record per episode)")

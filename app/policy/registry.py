@@ -16,7 +16,8 @@ from app.errors import UserError
 from app.policy.types import Policy
 from app.settings import Settings
 
-DEFAULT_MODELS = Path("models/cpu")  # the shipped checkpoints (gpn.pt, ppn.pt, dpn.pt)
+# The shipped checkpoints (gpn.pt, ppn.pt, dpn.pt), found from the checkout whatever the working folder.
+DEFAULT_MODELS = Path(__file__).resolve().parents[2] / "models" / "cpu"
 
 
 @dataclass(frozen=True)
