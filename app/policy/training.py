@@ -302,11 +302,13 @@ def run_training(nets: list[str], data: Path, preset_name: str, out: Path, opts:
                   "dataset": dataset_meta, "nets": {}}
         for net in nets:
             report["nets"][net] = train_net(net, splits, info, preset, opts, ctx, out, dataset_meta, console)
-        if not ctx.is_main:
-            return None
-        report = _merge_report(out, report)
-        (out / "report.json").write_text(json.dumps(report, indent=2))
-        plot_curves(report["nets"], out / "curves.png")
-        return report
+        if ctx.is_main:
+            report = _merge_report(out, report)
+            (out / "report.json").write_text(json.dumps(report, indent=2))
+            plot_curves(report["nets"], out / "curves.png")
+        if ctx.world_size > 1:
+            # Leave together: a rank that tore gloo down while rank 0 still wrote was seen to abort.
+            dist.barrier()
+        return report if ctx.is_main else None
     finally:
         stop_distributed()
