@@ -18,7 +18,7 @@ from app.hardware.motion_guard import PoseRefused
 from app.hardware.ur5e import ArmFault, ProtectiveStop
 from app.igp import retreat
 from app.perception.geometry import transform
-from app.perception.segmentation import ColourThresholds, segment
+from app.perception.segmentation import ColourThresholds
 from app.perception.state import perceive
 from app.policy.types import AgentObservation, IGPAction, Observation, Policy
 from app.primitives import execute_action
@@ -72,8 +72,7 @@ def observe(rig: Rig, settings: Settings, thresholds: ColourThresholds, sink: Fr
         if sink is not None:
             sink(i, frame)
         view = perceive(frame, agent.calibration, thresholds)
-        labels = segment(frame, thresholds, agent.calibration)  # as perceive's: the learned policy's maps
-        agents.append(AgentObservation(view, agent.calibration.T_world_base, settings.workspace, frame, labels,
+        agents.append(AgentObservation(view, agent.calibration.T_world_base, settings.workspace, frame, view.labels,
                                        agent.calibration, agent.arm.tcp_pose()[:3, 3].copy()))
         if view.box_base is not None:
             p = transform(agent.calibration.T_world_base, view.box_base[None])[0]
@@ -194,7 +193,8 @@ def run_episode(
         result.box_path.append(record.box_after)
         result.records.append(record)
         log.write({"type": "step", "episode_seed": seed, "actor": f"robot {record.agent}", **record.__dict__,
-                   "target": target.tolist(), "observation": _summary(obs)})
+                   "target": target.tolist(), "observation": _summary(obs),
+                   **({"decision": decision} if (decision := policy.explain()) is not None else {})})
         if on_step is not None:
             on_step(record)
         if obs.box_world is None:

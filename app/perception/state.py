@@ -37,6 +37,7 @@ class AgentView:
     box_pixels: int
     rope_points_base: np.ndarray  # N x 3 points on the ground where rope is seen
     rope_visible: bool
+    labels: np.ndarray | None = None  # the frame's full-resolution labels, for the learned policy's maps
 
 
 def perceive(frame: Frame, calibration: AgentCalibration, thresholds: ColourThresholds) -> AgentView:
@@ -49,7 +50,7 @@ def perceive(frame: Frame, calibration: AgentCalibration, thresholds: ColourThre
     )
     rope = rope[np.all(np.isfinite(rope), axis=1)]
     rope_visible = len(u) * ROPE_STRIDE**2 >= MIN_ROPE_PIXELS
-    return AgentView(box_base, box_pixels, rope, rope_visible)
+    return AgentView(box_base, box_pixels, rope, rope_visible, labels)
 
 
 def box_position(frame: Frame, labels: np.ndarray, calibration: AgentCalibration):
