@@ -1,0 +1,35 @@
+"""The models committed in models/cpu load as the learned policy expects, and drive a fake run."""
+
+import json
+import os
+import subprocess
+import sys
+
+from app.policy.checkpoints import load_models
+from app.policy.registry import DEFAULT_MODELS
+
+
+def test_the_shipped_checkpoints_load_with_their_preset_and_report():
+    models = load_models(DEFAULT_MODELS)
+    assert models.preset.name == "cpu"
+    assert models.map_config.size == 64
+    report = json.loads((DEFAULT_MODELS / "report.json").read_text())
+    assert set(report["nets"]) == {"gpn", "ppn", "dpn"}
+    assert report["dataset"]["instances"]["train"] > 1000
+
+
+def test_a_fake_run_with_the_learned_policy_weighs_eleven_candidates_per_agent(tmp_path):
+    env = dict(os.environ, MUJOCO_GL="egl")
+    done = subprocess.run([sys.executable, "-c", "from app.cli import main; main()", "run", "--fake",
+                           "--policy", "deri-igp-gip", "--seed", "3", "--out", str(tmp_path)],
+                          capture_output=True, text=True, env=env, timeout=600, cwd="/")  # any working folder
+    assert done.returncode == 0, done.stderr
+    steps = [e for e in map(json.loads, (tmp_path / "events.jsonl").read_text().splitlines()) if e["type"] == "step"]
+    assert steps, "the learned policy took no step"
+    for step in steps:
+        decision = step["decision"]
+        assert decision["method"] == "deri-igp-gip"
+        agents = len(decision["subgoals_base"])  # the agents with a reachable rope this step
+        assert 1 <= agents <= 2
+        assert decision["candidates"] + decision["dropped"] == 11 * agents  # PPN's pull + 10 samples each
+        assert decision["chosen"]["agent"] == step["agent"]
