@@ -22,6 +22,8 @@ def eval_command(
     workers: int = typer.Option(2, "--workers", min=1, max=64, help="Episodes run at once, one process each."),
     out: Path = typer.Option(Path("runs/eval"), "--out", help="Folder for eval.json, eval.md, plots, episodes/."),
     models: Optional[Path] = typer.Option(None, "--models", help="Checkpoints of the learned methods [default: the shipped models/cpu]."),
+    sample_variance: float = typer.Option(0.5, "--sample-variance", min=0.0,
+                                          help="Variance (m^2, per axis) of DeRi-IGP's pull samples; the paper's is 0.5."),
     episode_plots: bool = typer.Option(True, "--episode-plots/--no-episode-plots",
                                        help="A top-down PNG per episode under episodes/<method>/."),
 ) -> None:
@@ -37,7 +39,8 @@ def eval_command(
     get_task(task)  # an unknown name fails before anything is written
     chosen = parse_methods(methods, fake=True)
     out = _prepare_out(out)
-    summary = evaluate(task, chosen, episodes, seed, workers, out, console, models or DEFAULT_MODELS, episode_plots)
+    summary = evaluate(task, chosen, episodes, seed, workers, out, console, models or DEFAULT_MODELS, episode_plots,
+                       sample_variance)
     console.print(results_table(summary))
     console.print(f"wrote {out / 'eval.json'}, {out / 'eval.md'}, {out / 'eval_success.png'}, "
                   f"{out / 'eval_offsets.png'} and episodes/ (one record per episode)")

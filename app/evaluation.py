@@ -15,7 +15,7 @@ import os
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from rich.console import Console
@@ -42,6 +42,7 @@ class EpisodeJob:
     config: str  # hash of what decides the outcome: task, settings, method
     models_dir: str
     plot: bool
+    sample_variance_m2: float
 
 
 def episode_seeds(first_seed: int, episodes: int) -> list[tuple[int, int]]:
@@ -72,7 +73,7 @@ def run_job(job: EpisodeJob) -> dict:
     from app.rig import RigRequest, open_episode
 
     task, method = get_task(job.task), get_method(job.method)
-    settings = task.settings(Settings())
+    settings = replace(task.settings(Settings()), sample_variance_m2=job.sample_variance_m2)
     if job.method not in _policies:
         _policies[job.method] = method.policy(settings, Path(job.models_dir))
     folder = Path(job.folder)
@@ -117,12 +118,13 @@ def _finished(folder: Path, seed: int, config: str) -> dict | None:
 
 
 def evaluate(task_name: str, methods: list[Method], episodes: int, first_seed: int, workers: int, out: Path,
-             console: Console, models_dir: Path = DEFAULT_MODELS, plot_episodes: bool = True) -> dict:
+             console: Console, models_dir: Path = DEFAULT_MODELS, plot_episodes: bool = True,
+             sample_variance_m2: float = Settings.sample_variance_m2) -> dict:
     """Run every method on the same episodes; write eval.json, eval.md and the plots into `out`."""
     from app.evaluation_report import write_report
 
     task = get_task(task_name)
-    settings = task.settings(Settings())
+    settings = replace(task.settings(Settings()), sample_variance_m2=sample_variance_m2)
     for method in methods:  # a missing checkpoint shows here, before any episode runs
         if method.learned:
             method.policy(settings, models_dir)
@@ -139,7 +141,7 @@ def evaluate(task_name: str, methods: list[Method], episodes: int, first_seed: i
                 records[method.name][seed] = earlier
             else:
                 jobs.append(EpisodeJob(method.name, task.name, index, seed, str(folder), config, str(models_dir),
-                                       plot_episodes))
+                                       plot_episodes, sample_variance_m2))
     reused = sum(len(r) for r in records.values())
     console.print(f"[bold]deri eval[/] {task.name}: {', '.join(m.name for m in methods)}; {episodes} episode(s) "
                   f"from seed {first_seed}, {workers} worker(s); output in {out}"

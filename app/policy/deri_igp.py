@@ -428,7 +428,8 @@ def make_policy(name: str, settings: Settings, models_dir: Path, seed: int | Non
     if options is None:
         raise UserError(f"unknown learned method {name!r}; valid: {', '.join(METHOD_OPTIONS)}")
     torch.set_num_threads(1)
-    return DeRiIGP(load_models(Path(models_dir)), settings, replace(options, seed=seed), name)
+    options = replace(options, seed=seed, variance_m2=settings.sample_variance_m2)
+    return DeRiIGP(load_models(Path(models_dir)), settings, options, name)
 
 
 def plot_decision(decision: Decision, path: Path) -> None:
