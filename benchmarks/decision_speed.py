@@ -27,12 +27,9 @@ from rich.table import Table  # noqa: E402
 
 from app.episode import observe  # noqa: E402
 from app.igp import retreat  # noqa: E402
-from app.perception.maps import MapConfig  # noqa: E402
 from app.perception.segmentation import ColourThresholds  # noqa: E402
-from app.policy.checkpoints import checkpoint_path, save_checkpoint  # noqa: E402
+from app.policy.checkpoints import save_untrained_models  # noqa: E402
 from app.policy.deri_igp import make_policy  # noqa: E402
-from app.policy.models import NET_NAMES, build_net  # noqa: E402
-from app.policy.presets import PRESETS  # noqa: E402
 from app.rig import RigRequest, open_episode  # noqa: E402
 from app.settings import Settings  # noqa: E402
 
@@ -56,15 +53,6 @@ class Timed:
         out = self.call(batch)
         self.seconds += time.perf_counter() - t
         return out
-
-
-def random_models(folder: Path) -> Path:
-    torch.manual_seed(0)
-    preset = PRESETS["cpu"]
-    for net in NET_NAMES:
-        save_checkpoint(checkpoint_path(folder, net), net, build_net(net, preset), preset,
-                        MapConfig(size=preset.map_size), dataset={"name": "random init"}, metrics={}, epoch=0)
-    return folder
 
 
 def measure(rig, settings, policy, repeats: int) -> dict[str, list[float]]:
@@ -102,7 +90,7 @@ def main() -> None:
     settings = Settings()
     console = Console(width=150)
     with tempfile.TemporaryDirectory() as tmp:
-        models = args.models if (args.models / "gpn.pt").is_file() else random_models(Path(tmp))
+        models = args.models if (args.models / "gpn.pt").is_file() else save_untrained_models(Path(tmp))
         console.print(f"models: {models}" + (" (random cpu-preset weights)" if models != args.models else ""))
         rig = open_episode(RigRequest(fake=True, n_agents=2), settings, seed=3)
         cameras = [agent.camera for agent in rig.agents]

@@ -10,10 +10,8 @@ from app.errors import UserError
 from app.igp import retreat
 from app.perception.maps import MapConfig, SRPMWindow, ground_to_map_pixel
 from app.perception.segmentation import ColourThresholds
-from app.policy.checkpoints import checkpoint_path, save_checkpoint
+from app.policy.checkpoints import save_untrained_models
 from app.policy.deri_igp import METHOD_OPTIONS, DeRiIGP, make_policy, plot_decision, score_outcomes
-from app.policy.models import NET_NAMES, build_net
-from app.policy.presets import PRESETS
 from app.policy.registry import METHODS, get_method
 from app.policy.subgoals import plan_gip, plan_lgp
 
@@ -31,13 +29,7 @@ def one_torch_thread():
 
 @pytest.fixture(scope="module")
 def models_dir(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("models")
-    torch.manual_seed(7)
-    preset = PRESETS["cpu"]
-    for net in NET_NAMES:
-        save_checkpoint(checkpoint_path(folder, net), net, build_net(net, preset), preset,
-                        MapConfig(size=preset.map_size), dataset={"name": "random init"}, metrics={}, epoch=0)
-    return folder
+    return save_untrained_models(tmp_path_factory.mktemp("models"), seed=7)
 
 
 @pytest.fixture(scope="module")

@@ -52,6 +52,17 @@ def save_checkpoint(path: Path, net: str, model: nn.Module, preset: Preset, map_
     os.replace(tmp, path)  # a reader never sees half a checkpoint
 
 
+def save_untrained_models(folder: Path, seed: int = 0, preset_name: str = "cpu") -> Path:
+    """GPN, PPN and DPN with their initial weights: for tests and benchmarks that need the policy's
+    machinery, not its skill."""
+    torch.manual_seed(seed)
+    preset = PRESETS[preset_name]
+    for net in NET_NAMES:
+        save_checkpoint(checkpoint_path(folder, net), net, build_net(net, preset), preset,
+                        MapConfig(size=preset.map_size), dataset={"name": "random init"}, metrics={}, epoch=0)
+    return folder
+
+
 def load_checkpoint(path: Path, net: str, preset: str | None = None) -> tuple[nn.Module, dict]:
     """The net in eval mode and the checkpoint's metadata; UserError naming the file if it does not fit."""
     path = Path(path)
