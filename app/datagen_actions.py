@@ -51,10 +51,8 @@ def sample_grasp(rng: np.random.Generator, reach_map: np.ndarray, labels_full: n
         ground = mp.map_pixel_to_ground(rc[None], frame_intrinsics, calibration, size, labels_full=labels_full)[0]
         if not np.all(np.isfinite(ground)):
             continue
-        grasp = np.array([ground[0], ground[1], settings.grasp_height])
-        above = grasp + np.array([0.0, 0.0, settings.approach_height])
-        if settings.workspace.contains(grasp) and settings.workspace.contains(above):
-            return rc.astype(np.int16), grasp
+        if settings.grasp_admitted(ground):
+            return rc.astype(np.int16), np.array([ground[0], ground[1], settings.grasp_height])
     return None
 
 

@@ -1,11 +1,13 @@
 """Run settings: motion limits, IGP primitive parameters and the task's thresholds.
 
-Defaults suit the fake world and a UR5e; a rig's TOML config file overrides them (see config.py).
+Defaults suit the fake world and a UR5e; a rig's TOML config file overrides them (see rig_config.py).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from app.workspace import Workspace
 
@@ -28,3 +30,10 @@ class Settings:
     success_distance: float = 0.20
     patience: int = 3  # steps in a row worse than the best before stopping
     max_steps: int = 20
+
+    def grasp_admitted(self, xy) -> bool:
+        """Whether the IGP primitive can grasp the rope at ground point xy: the grasp and the approach
+        point it descends from both lie in the workspace (policies and data generation ask the same)."""
+        grasp = np.array([xy[0], xy[1], self.grasp_height])
+        above = grasp + np.array([0.0, 0.0, self.approach_height])
+        return self.workspace.contains(grasp) and self.workspace.contains(above)

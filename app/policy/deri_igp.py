@@ -287,11 +287,8 @@ class DeRiIGP(Policy):
         the IGP primitive comes down from (the same test data generation draws its grasps with)."""
         allowed = maps.reach == 1
         ground = cell_ground_points(agent.frame.intrinsics, agent.calibration, self.config.size)
-        ws, s = self.settings.workspace, self.settings
         for r, c in zip(*np.nonzero(allowed)):
-            grasp = np.array([ground[r, c, 0], ground[r, c, 1], s.grasp_height])
-            if not (ws.contains(grasp) and ws.contains(grasp + np.array([0.0, 0.0, s.approach_height]))):
-                allowed[r, c] = False
+            allowed[r, c] = self.settings.grasp_admitted(ground[r, c])
         return allowed
 
     def _held_end_pixel(self, agent: AgentObservation, maps: AgentMaps) -> np.ndarray | None:
