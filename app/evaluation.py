@@ -21,6 +21,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from app.datagen_store import file_sha256
 from app.errors import UserError
 from app.event_log import EventLog, write_json
 from app.metrics import summarise_episodes
@@ -52,7 +53,13 @@ def episode_seeds(first_seed: int, episodes: int) -> list[tuple[int, int]]:
 
 def config_hash(task: Task, settings: Settings, method: Method, models_dir: Path) -> str:
     return content_hash({"task": asdict(task), "settings": asdict(settings), "method": method.name,
-                         "models": str(models_dir) if method.learned else None})
+                         "models": models_fingerprint(models_dir) if method.learned else None})
+
+
+def models_fingerprint(models_dir: Path) -> dict[str, str]:
+    """The checkpoints' contents, not the folder's name: retrained models in the same folder must not
+    resume from episodes the old ones ran."""
+    return {p.name: file_sha256(p) for p in sorted(Path(models_dir).glob("*.pt"))}
 
 
 # --- in a worker process -------------------------------------------------------------------------------

@@ -215,3 +215,19 @@ def test_oracle_and_deri_bot_are_refused_on_hardware():
         assert result.returncode == 1
         lines = [line for line in result.stderr.splitlines() if line.strip()]
         assert len(lines) == 1 and "--fake" in lines[0], result.stderr
+
+
+def test_learned_episodes_resume_only_with_the_same_checkpoints(tmp_path):
+    """Retrained models in the same folder make new episodes; the baselines' records stay valid."""
+    from app.evaluation import config_hash
+    from app.policy.registry import get_method
+    from app.settings import Settings
+
+    task, settings = get_task("goal-reaching"), Settings()
+    learned, baseline = get_method("deri-igp-gip"), get_method("tda")
+    (tmp_path / "gpn.pt").write_bytes(b"first weights")
+    before = config_hash(task, settings, learned, tmp_path), config_hash(task, settings, baseline, tmp_path)
+    (tmp_path / "gpn.pt").write_bytes(b"retrained weights")
+    after = config_hash(task, settings, learned, tmp_path), config_hash(task, settings, baseline, tmp_path)
+    assert before[0] != after[0]
+    assert before[1] == after[1]

@@ -107,7 +107,7 @@ def dataset(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def trained(dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("models")
-    opts = TrainOptions(epochs=3, batch_size=16, lr=2e-3, patience=3)
+    opts = TrainOptions(epochs=4, batch_size=16, lr=2e-3, patience=3)
     report = run_training(["gpn", "ppn", "dpn"], dataset, "cpu", out, opts, Console(quiet=True))
     return out, report
 

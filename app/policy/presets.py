@@ -45,7 +45,7 @@ PRESETS: dict[str, Preset] = {
     # (1, 2, 3): about the same fractions of the feature map.
     "cpu": Preset(name="cpu", map_size=64, width=16, aspp_channels=64, aspp_rates=(1, 2, 3),
                   low_level_channels=16, decoder_channels=32, mlp_hidden=128,
-                  batch_size=32, lr=1e-3, weight_decay=1e-4, epochs=15, patience=4),
+                  batch_size=32, lr=1e-3, weight_decay=1e-4, epochs=10, patience=4),
     "paper": Preset(name="paper", map_size=64, width=64, aspp_channels=256, aspp_rates=(1, 2, 3),
                     low_level_channels=48, decoder_channels=256, mlp_hidden=256,
                     batch_size=64, lr=1e-3, weight_decay=1e-4, epochs=50, patience=8),

@@ -172,6 +172,9 @@ def train_net(net: str, splits: dict[str, SplitData], info: DatasetInfo, preset:
     else:
         sampler = RandomSampler(train, generator=torch.Generator().manual_seed(opts.seed))
     loader = _loader(train, net, info, batch, sampler, opts.workers)
+    # Cosine decay of the rate over all planned steps: at a constant rate the validation loss of DPN and
+    # PPN jumped by up to 2x between epochs (models/cpu of 6,500 instances); a decaying one settles.
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=epochs * len(loader))
     key = LOSS_NAME[net]
     curve = {"train": [], "validation": []}
     best = {"loss": math.inf, "epoch": 0, "state": None}
@@ -190,6 +193,7 @@ def train_net(net: str, splits: dict[str, SplitData], info: DatasetInfo, preset:
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()
+                schedule.step()
                 loss_sum += float(loss.detach()) * len(x)
                 count += len(x)
                 progress.update(task, advance=1, loss=loss_sum / count,
