@@ -43,7 +43,7 @@ class EpisodeJob:
     config: str  # hash of what decides the outcome: task, settings, method
     models_dir: str
     plot: bool
-    sample_variance_m2: float
+    settings: Settings  # the task's, with the run's options (the sample variance)
 
 
 def episode_seeds(first_seed: int, episodes: int) -> list[tuple[int, int]]:
@@ -80,7 +80,7 @@ def run_job(job: EpisodeJob) -> dict:
     from app.rig import RigRequest, open_episode
 
     task, method = get_task(job.task), get_method(job.method)
-    settings = replace(task.settings(Settings()), sample_variance_m2=job.sample_variance_m2)
+    settings = job.settings
     if job.method not in _policies:
         _policies[job.method] = method.policy(settings, Path(job.models_dir))
     folder = Path(job.folder)
@@ -137,18 +137,19 @@ def evaluate(task_name: str, methods: list[Method], episodes: int, first_seed: i
             method.policy(settings, models_dir)
     seeds = episode_seeds(first_seed, episodes)
     records: dict[str, dict[int, dict]] = {m.name: {} for m in methods}
+    configs = {m.name: config_hash(task, settings, m, models_dir) for m in methods}  # hashes the checkpoints once
     jobs = []
     for index, seed in seeds:  # episode by episode across methods: partial results stay comparable
         for method in methods:
             folder = out / "episodes" / method.name
             folder.mkdir(parents=True, exist_ok=True)
-            config = config_hash(task, settings, method, models_dir)
+            config = configs[method.name]
             earlier = _finished(folder, seed, config)
             if earlier is not None:
                 records[method.name][seed] = earlier
             else:
                 jobs.append(EpisodeJob(method.name, task.name, index, seed, str(folder), config, str(models_dir),
-                                       plot_episodes, sample_variance_m2))
+                                       plot_episodes, settings))
     reused = sum(len(r) for r in records.values())
     console.print(f"[bold]deri eval[/] {task.name}: {', '.join(m.name for m in methods)}; {episodes} episode(s) "
                   f"from seed {first_seed}, {workers} worker(s); output in {out}"

@@ -1,6 +1,8 @@
 """The learned policy on a real fake-world observation, with small randomly initialised networks saved
 and loaded through the real checkpoint functions (cpu preset)."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -306,3 +308,15 @@ def test_a_tail_inside_the_region_does_not_count():
     outcome = win.blob(OFF_REGION[None]) + 0.2 * win.blob(IN_REGION[None])  # mostly off, a little in
     result = score_outcomes(outcome[None], goal.mask[None], [win], [np.eye(4)], TARGET, BOX_XY)
     assert not result.in_region[0]
+
+
+def test_pull_samples_spread_with_the_run_settings_variance(models_dir, settings):
+    start, eta = np.array([0.5, 0.3, settings.grasp_height]), np.array([0.5, -0.1, settings.pull_height])
+    spread = {}
+    for variance in (1e-4, 0.5):
+        policy = make_policy("deri-igp-gip", replace(settings, sample_variance_m2=variance), models_dir, seed=2)
+        points, dropped = policy._pull_candidates(start, eta)
+        assert len(points) + dropped == 11 and points[0][1]  # PPN's own point first
+        spread[variance] = np.mean([np.linalg.norm(q[:2] - eta[:2]) for q, proposed in points if not proposed])
+    assert spread[1e-4] < 0.03  # sigma 1 cm: the samples stay by PPN's point
+    assert spread[0.5] > 0.15  # sigma 0.71 m, cut to the workspace: far from it

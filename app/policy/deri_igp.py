@@ -66,8 +66,7 @@ GRASP_SOURCES = ("gpn", "random", "held")
 class DeRiIGPOptions:
     planner: str = "gip"  # "gip" or "lgp"
     grasp: str = "gpn"  # "gpn", "random" (rg: uniform over the RRM) or "held" (DeRi-Bot's attached rope end)
-    extra_samples: int = 10  # m; 0: no sampling (ns)
-    variance_m2: float = 0.5  # per axis, x and y (paper, Section III-C)
+    extra_samples: int = 10  # m; 0: no sampling (ns); their variance is Settings.sample_variance_m2
     seed: int | None = 0
 
 
@@ -322,7 +321,7 @@ class DeRiIGP(Policy):
         """PPN's pull point and m feasible samples around it; the count of samples dropped."""
         eta = np.asarray(eta, dtype=float)
         points = [(self._feasible_pull(start, eta), True)]
-        sigma = float(np.sqrt(self.options.variance_m2))
+        sigma = float(np.sqrt(self.settings.sample_variance_m2))
         dropped = 0
         for _ in range(self.options.extra_samples):
             for _ in range(REDRAWS):
@@ -425,8 +424,7 @@ def make_policy(name: str, settings: Settings, models_dir: Path, seed: int | Non
     if options is None:
         raise UserError(f"unknown learned method {name!r}; valid: {', '.join(METHOD_OPTIONS)}")
     torch.set_num_threads(1)
-    options = replace(options, seed=seed, variance_m2=settings.sample_variance_m2)
-    return DeRiIGP(load_models(Path(models_dir)), settings, options, name)
+    return DeRiIGP(load_models(Path(models_dir)), settings, replace(options, seed=seed), name)
 
 
 def plot_decision(decision: Decision, path: Path) -> None:
