@@ -13,7 +13,9 @@ from app.igp import retreat
 from app.perception.maps import MapConfig, SRPMWindow, ground_to_map_pixel
 from app.perception.segmentation import ColourThresholds
 from app.policy.checkpoints import save_untrained_models
-from app.policy.deri_igp import METHOD_OPTIONS, DeRiIGP, make_policy, plot_decision, score_outcomes
+from app.policy.deri_igp import (
+    METHOD_OPTIONS, DeRiIGP, make_policy, plot_decision, rope_meets_band, score_outcomes,
+)
 from app.policy.registry import METHODS, get_method
 from app.policy.subgoals import plan_gip, plan_lgp
 
@@ -132,11 +134,14 @@ def test_lgp_picks_the_hand_computed_argmin_of_predicted_distance(models_dir, ob
         world = observation.agents[cand.agent].to_world(np.array([xy[0], xy[1], 0.0]))[:2]
         distances.append(np.linalg.norm(world - observation.target_world))
     pixel = MapConfig().srpm_window_m / MapConfig().size
-    better = np.array(distances) < np.linalg.norm(observation.box_world - observation.target_world) - pixel
-    # predictions nearer than now (by more than a pixel) compete; when there are none, all do
-    expected = np.where(better, distances, np.inf) if better.any() else np.array(distances)
+    keeps = np.array([c.keeps_grasp for c in decision.candidates])  # step 6, tested on its own below
+    eligible = keeps if keeps.any() else np.ones_like(keeps)
+    better = eligible & (np.array(distances) < np.linalg.norm(observation.box_world - observation.target_world) - pixel)
+    # predictions nearer than now (by more than a pixel) compete; when there are none, all eligible do
+    expected = np.where(better, distances, np.inf) if better.any() else np.where(eligible, distances, np.inf)
     np.testing.assert_allclose([c.score for c in decision.candidates], expected, rtol=1e-6)
-    best = decision.candidates[int(np.argmin(expected))]
+    best = decision.candidates[decision.chosen]  # candidates predicting the same cell tie to rounding
+    assert best.score == pytest.approx(expected.min(), rel=1e-6)
     assert action.agent == best.agent
     np.testing.assert_allclose(action.grasp, best.grasp_base)
     np.testing.assert_allclose(action.pull_path[0], best.pull_base)
@@ -308,6 +313,32 @@ def test_a_tail_inside_the_region_does_not_count():
     outcome = win.blob(OFF_REGION[None]) + 0.2 * win.blob(IN_REGION[None])  # mostly off, a little in
     result = score_outcomes(outcome[None], goal.mask[None], [win], [np.eye(4)], TARGET, BOX_XY)
     assert not result.in_region[0]
+
+
+# a grasp band 0.4-0.6 m ahead of the agent, 0.3 m to either side of its axis (world = base frame here)
+BAND = np.array([[x, y] for x in np.arange(0.4, 0.61, 0.03) for y in np.arange(-0.3, 0.31, 0.03)])
+
+
+def test_a_rope_from_a_sideways_pull_misses_the_band():
+    assert rope_meets_band(np.array([-0.3, 0.0]), BOX_XY, BAND)  # pulled straight back: it crosses the band
+    assert not rope_meets_band(np.array([-0.3, -0.7]), np.array([3.0, -0.9]), BAND)  # pulled aside
+    assert not rope_meets_band(np.array([-0.3, 0.0]), BOX_XY, BAND[:0])  # no band: nothing to grasp
+
+
+def test_selection_sets_aside_candidates_that_strand_their_rope():
+    win = SRPMWindow(BOX_XY, MapConfig())
+    goal = plan_gip(win, TARGET, 0.85)
+    maps = np.stack([win.blob(np.array([[2.0, 0.0]])), win.blob(IN_REGION[None])])  # the first gets nearer
+    pulls = np.array([[-0.3, -0.7], [-0.3, 0.0]])  # but leaves its rope aside of the band
+    args = (maps, np.stack([goal.mask] * 2), [win] * 2, [np.eye(4)] * 2, TARGET, BOX_XY, pulls)
+    kept = score_outcomes(*args, [BAND, BAND], stop_distance=0.1)
+    assert list(kept.keeps_grasp) == [False, True] and int(np.argmin(kept.scores)) == 1
+    assert np.isinf(kept.scores[0])
+    assert int(np.argmin(score_outcomes(*args, [None, None]).scores)) == 0  # a held rope needs no next grasp
+    finishing = score_outcomes(*args, [BAND, BAND], stop_distance=1.5)  # the first ends the episode: it may
+    assert finishing.keeps_grasp[0] and int(np.argmin(finishing.scores)) == 0
+    alone = score_outcomes(maps[:1], goal.mask[None], [win], [np.eye(4)], TARGET, BOX_XY, pulls[:1], [BAND], 0.1)
+    assert np.isfinite(alone.scores[0])  # when every candidate strands its rope, they all compete again
 
 
 def test_pull_samples_spread_with_the_run_settings_variance(models_dir, settings):

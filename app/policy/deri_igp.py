@@ -22,10 +22,19 @@ One decision, for all agents at once:
    lies in the region, not only a tail of it). Candidates predicted to reach their region and bring the
    box nearer the target than it is now (by more than a pixel of the window) compete on the predicted
    distance of the masked reading; when
-   there is none, every candidate competes on its unmasked reading. Distances are to the episode's
+   there is none, every candidate competes on its unmasked reading. Before either, candidates that
+   would strand their own rope are set aside while any other remains (our addition, not the paper's:
+   see step 6). Distances are to the episode's
    target, in the world frame, so agents with different subgoals stay comparable (distance to one's
    own subgoal would favour an agent whose subgoal is the box itself, which a pull that does nothing
    reaches).
+6. The next grasp (our addition). Iterative grasp-pull needs rope in the agent's grasp band next time:
+   the ground cells its camera sees that the arm can grasp (what r marks when rope lies there). After
+   a pull the rope lies roughly straight from the released pull point to the box, so a candidate whose
+   segment from pull point to predicted box misses the band (less its outer REGRASP_INSET_M)
+   strands its rope, unless it is predicted to end the episode (within the stop distance). Without
+   this, distant acquisition stalled: sideways pulls left the rope beyond the band, at 0.8 m from the
+   base where the arm's grasps end at 0.75 m, and the episode ended with no feasible action.
 
 DeRi-Bot (grasp None): each gripper already holds its rope's end; there is no GPN. The held end (the
 tool centre point) is the pull's start and, drawn into s, the grasp pixel PPN and DPN see; the same
@@ -48,6 +57,7 @@ from app.perception.maps import (
     ground_to_map_pixel,
     make_maps,
     map_pixel_to_ground,
+    within_reach,
 )
 from app.perception.segmentation import ROPE
 from app.policy import encoding
@@ -59,6 +69,8 @@ from app.workspace import Workspace
 MIN_PULL_M = 0.05  # a shorter pull hardly moves the rope: not worth a DPN evaluation
 REDRAWS = 20  # tries for a sample whose pull is too short after projection
 REGION_PEAK_FRACTION = 0.5  # the masked peak must be this share of the unmasked one to count as in-region
+REGRASP_INSET_M = 0.10  # the rope must cross the grasp band this far inside its outer edge: it does not
+# lie exactly straight after release, and a rope at the edge is often just out of reach
 GRASP_SOURCES = ("gpn", "random", "held")
 
 
@@ -91,6 +103,7 @@ class Candidate:
     predicted_rc: np.ndarray  # (row, col) of the reading used for the score, in the agent's S-RPM window
     predicted_world: np.ndarray  # (2,) the same point, world frame
     in_region: bool
+    keeps_grasp: bool  # the rope it leaves passes the agent's grasp band (or the episode ends with it)
     score: float  # predicted box-target distance the selection compares; inf: not in the running
 
 
@@ -102,6 +115,7 @@ class _Proposal:
     agent: AgentObservation
     maps: AgentMaps
     subgoal: Subgoal
+    band: np.ndarray  # (w, w) bool: cells whose ground point the arm can grasp (rope there would be graspable)
     probabilities: np.ndarray | None = None
     grasp_pixel: np.ndarray | None = None
     grasp: np.ndarray | None = None
@@ -148,6 +162,7 @@ class Decision:
             "candidates": len(self.candidates),
             "dropped": self.dropped,
             "competed_on_region": self.competed_on_region,
+            "stranding": sum(not c.keeps_grasp for c in self.candidates),
             "box_world": self.box_world.tolist(),
             "box_estimated": self.box_estimated,
             "subgoals_base": [a.subgoal.point.tolist() for a in self.agents],
@@ -175,6 +190,7 @@ class DeRiIGP(Policy):
         self._episode_start = False
         self.pull_workspace: Workspace = settings.workspace.shrunk(settings.reach_margin)
         self.last_decision: Decision | None = None
+        self._bands: dict[tuple, np.ndarray] = {}  # grasp band per camera calibration
 
     # -- the decision -----------------------------------------------------------------------------
 
@@ -242,7 +258,7 @@ class DeRiIGP(Policy):
         subgoal = plan(self.options.planner, SRPMWindow(box_base[:2], self.config), target_base, self.config.reach_m)
         maps = make_maps(agent.frame, agent.labels, agent.calibration, box_base, subgoal.point, self.config)
         maps = replace(maps, srpm=maps.srpm * subgoal.mask)
-        proposal = _Proposal(index, agent, maps, subgoal)
+        proposal = _Proposal(index, agent, maps, subgoal, self._grasp_band(agent))
         if held:
             proposal.grasp_pixel = self._held_end_pixel(agent, maps)
             if proposal.grasp_pixel is None:
@@ -262,7 +278,7 @@ class DeRiIGP(Policy):
                 np.stack([x.depth for x in m]), np.stack([x.labels for x in m]), np.stack([x.reach for x in m]),
                 np.stack([x.rpm for x in m])))
         for k, p in enumerate(prepared):
-            allowed = self._graspable(p.agent, p.maps)
+            allowed = (p.maps.reach == 1) & p.band
             if not allowed.any():
                 continue
             weights = allowed.astype(float)
@@ -281,14 +297,18 @@ class DeRiIGP(Policy):
                 grasp = self.settings.workspace.project(grasp)
             p.grasp_pixel, p.grasp, p.start = rc, grasp, grasp
 
-    def _graspable(self, agent: AgentObservation, maps: AgentMaps) -> np.ndarray:
-        """r == 1 cells whose ground point the workspace admits at the grasp height and above it, where
-        the IGP primitive comes down from (the same test data generation draws its grasps with)."""
-        allowed = maps.reach == 1
+    def _grasp_band(self, agent: AgentObservation) -> np.ndarray:
+        """Cells within r's reach whose ground point the workspace admits at the grasp height and above
+        it, where the IGP primitive comes down from (the test data generation draws its grasps with).
+        It depends on the camera alone, so it is kept per calibration."""
         ground = cell_ground_points(agent.frame.intrinsics, agent.calibration, self.config.size)
-        for r, c in zip(*np.nonzero(allowed)):
-            allowed[r, c] = self.settings.grasp_admitted(ground[r, c])
-        return allowed
+        key = (agent.frame.intrinsics, agent.calibration.T_base_cam.tobytes(), agent.calibration.ground_plane.tobytes())
+        if key not in self._bands:
+            band = within_reach(ground, self.config)
+            for r, c in zip(*np.nonzero(band)):
+                band[r, c] = self.settings.grasp_admitted(ground[r, c])
+            self._bands = {key: band, **self._bands} if len(self._bands) < 8 else {key: band}
+        return self._bands[key]
 
     def _held_end_pixel(self, agent: AgentObservation, maps: AgentMaps) -> np.ndarray | None:
         """The held end drawn into s: the tool's ground point if the camera sees it, else the rope cell
@@ -337,13 +357,26 @@ class DeRiIGP(Policy):
     # -- selection --------------------------------------------------------------------------------
 
     def _score(self, rows, maps: np.ndarray, obs: Observation) -> tuple[list[Candidate], bool]:
+        held = self.options.grasp == "held"  # DeRi-Bot never lets go of its rope: no next grasp to keep
+        bands = {id(p): None if held else self._band_world(p) for p, _, _ in rows}
         result = score_outcomes(maps, np.stack([p.subgoal.mask for p, _, _ in rows]),
                                 [p.maps.window for p, _, _ in rows], [p.agent.T_world_base for p, _, _ in rows],
-                                np.asarray(obs.target_world, dtype=float), np.asarray(obs.box_world, dtype=float))
+                                np.asarray(obs.target_world, dtype=float), np.asarray(obs.box_world, dtype=float),
+                                np.stack([p.agent.to_world(q)[:2] for p, q, _ in rows]),
+                                [bands[id(p)] for p, _, _ in rows], self.settings.stop_distance)
         candidates = [Candidate(p.index, p.grasp, p.grasp_pixel, p.start, q, proposed, result.rc[k],
-                                result.world[k], bool(result.in_region[k]), float(result.scores[k]))
+                                result.world[k], bool(result.in_region[k]), bool(result.keeps_grasp[k]),
+                                float(result.scores[k]))
                       for k, (p, q, proposed) in enumerate(rows)]
         return candidates, result.on_region
+
+    def _band_world(self, p: _Proposal) -> np.ndarray:
+        """The agent's grasp band less its outer REGRASP_INSET_M, world x, y."""
+        ground = cell_ground_points(p.agent.frame.intrinsics, p.agent.calibration, self.config.size)[p.band]
+        outer = np.max(np.linalg.norm(ground[:, :2], axis=1), initial=0.0)
+        ground = ground[np.linalg.norm(ground[:, :2], axis=1) <= outer - REGRASP_INSET_M]
+        T = np.asarray(p.agent.T_world_base, dtype=float)
+        return (ground @ T[:3, :3].T + T[:3, 3])[:, :2]
 
 
 @dataclass(frozen=True)
@@ -351,13 +384,17 @@ class Scores:
     rc: np.ndarray  # (B, 2) the reading each score comes from, (row, col) in the candidate's window
     world: np.ndarray  # (B, 2) the same, world frame
     in_region: np.ndarray  # (B,) bool
+    keeps_grasp: np.ndarray  # (B,) bool
     scores: np.ndarray  # (B,) predicted box-target distance; inf: not in the running
     on_region: bool  # whether candidates competed on their in-region readings
 
 
 def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow], T_world_base: list[np.ndarray],
-                   target_world: np.ndarray, box_world: np.ndarray) -> Scores:
-    """Step 5 of the module's note, on DPN's (B, w, w) outcome maps and each candidate's region mask."""
+                   target_world: np.ndarray, box_world: np.ndarray, pulls_world: np.ndarray | None = None,
+                   bands_world: list[np.ndarray | None] | None = None, stop_distance: float = 0.0) -> Scores:
+    """Steps 5 and 6 of the module's note, on DPN's (B, w, w) outcome maps and each candidate's region
+    mask; `pulls_world` (B, 2) and `bands_world` (per candidate its agent's grasp band, world x, y; None:
+    no next grasp needed) for step 6, which is skipped without them."""
     now = float(np.linalg.norm(box_world - target_world))
     full_rc, full_peak = peak_positions(maps)
     region_rc, region_peak = peak_positions(maps * masks)
@@ -368,15 +405,32 @@ def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow
                          for k, (win, T) in enumerate(zip(windows, T_world_base))]).reshape(-1, 2)
 
     full_world, region_world = world(full_rc), world(region_rc)
+    d_full = np.linalg.norm(full_world - target_world, axis=1)
+    keeps = np.ones(len(maps), dtype=bool)
+    if pulls_world is not None and bands_world is not None:
+        keeps = np.array([band is None or rope_meets_band(pulls_world[k], full_world[k], band)
+                          for k, band in enumerate(bands_world)]) | (d_full < stop_distance)
+    eligible = keeps if keeps.any() else np.ones_like(keeps)
     d_region = np.where(in_region, np.linalg.norm(region_world - target_world, axis=1), np.inf)
     # progress finer than a pixel of the window is no prediction of progress (a no-move outcome read
     # at the region's apex comes out a fraction of a pixel nearer)
-    progress = d_region < now - np.array([win.resolution for win in windows])
+    progress = eligible & (d_region < now - np.array([win.resolution for win in windows]))
     if progress.any():
         return Scores(np.where(in_region[:, None], region_rc, full_rc),
-                      np.where(in_region[:, None], region_world, full_world), in_region,
+                      np.where(in_region[:, None], region_world, full_world), in_region, keeps,
                       np.where(progress, d_region, np.inf), True)
-    return Scores(full_rc, full_world, in_region, np.linalg.norm(full_world - target_world, axis=1), False)
+    return Scores(full_rc, full_world, in_region, keeps, np.where(eligible, d_full, np.inf), False)
+
+
+def rope_meets_band(pull_xy: np.ndarray, box_xy: np.ndarray, band_xy: np.ndarray, tolerance: float = 0.03) -> bool:
+    """Whether the straight rope from the released pull point to the box passes within `tolerance`
+    (about a map cell's footprint) of a point of the (inset) grasp band: step 6 of the module's note."""
+    if len(band_xy) == 0:
+        return False
+    a, d = np.asarray(pull_xy, float), np.asarray(box_xy, float) - np.asarray(pull_xy, float)
+    t = np.clip((band_xy - a) @ d / max(float(d @ d), 1e-12), 0.0, 1.0)
+    nearest = a + t[:, None] * d
+    return bool(np.min(np.linalg.norm(band_xy - nearest, axis=1)) <= tolerance)
 
 
 def far_rope_end(obs: Observation) -> np.ndarray | None:
@@ -455,7 +509,7 @@ def plot_decision(decision: Decision, path: Path) -> None:
         row[1].plot(goal[1], goal[0], "*", color="white", markersize=12)
         for c in mine:
             pull = a.maps.window.to_pixel(c.pull_base[None, :2])[0]
-            colour = "yellow" if c.proposed else "deepskyblue"
+            colour = ("yellow" if c.proposed else "deepskyblue") if c.keeps_grasp else "grey"
             row[1].plot([box[1], c.predicted_rc[1]], [box[0], c.predicted_rc[0]], "-", color=colour, lw=0.5)
             row[1].plot(c.predicted_rc[1], c.predicted_rc[0], "o", color=colour, markersize=4)
             row[1].plot(pull[1], pull[0], "+", color=colour, markersize=6)
@@ -463,7 +517,8 @@ def plot_decision(decision: Decision, path: Path) -> None:
             row[1].plot(chosen.predicted_rc[1], chosen.predicted_rc[0], "o", mfc="none", mec="red", markersize=12)
         row[1].set_xlim(-0.5, a.maps.srpm.shape[1] - 0.5)
         row[1].set_ylim(a.maps.srpm.shape[0] - 0.5, -0.5)
-        row[1].set_title("S-RPM: region, subgoal (*), pulls (+), predictions (o)", fontsize=9)
+        row[1].set_title("S-RPM: region, subgoal (*), pulls (+), predictions (o); grey: strands the rope",
+                         fontsize=9)
         k = min((k for k, c in enumerate(decision.candidates) if c.agent == a.agent),
                 key=lambda k: decision.candidates[k].score)
         best = decision.candidates[k]
