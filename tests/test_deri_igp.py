@@ -351,3 +351,17 @@ def test_pull_samples_spread_with_the_run_settings_variance(models_dir, settings
         spread[variance] = np.mean([np.linalg.norm(q[:2] - eta[:2]) for q, proposed in points if not proposed])
     assert spread[1e-4] < 0.03  # sigma 1 cm: the samples stay by PPN's point
     assert spread[0.5] > 0.15  # sigma 0.71 m, cut to the workspace: far from it
+
+
+def test_the_next_grasp_rule_applies_when_one_agent_holds_the_run(models_dir, observation, settings):
+    both = make_policy("deri-igp-gip", settings, models_dir, seed=5)
+    both.decide(observation)
+    assert all(c.keeps_grasp for c in both.last_decision.candidates)  # two agents: the other acts next
+    alone = make_policy("deri-igp-gip", settings, models_dir, seed=5)
+    alone.decide(replace(observation, agents=observation.agents[:1]))
+    decision = alone.last_decision
+    keeps = [c.keeps_grasp for c in decision.candidates]
+    assert any(keeps) and not all(keeps)  # this scene has pulls of both kinds
+    assert decision.candidates[decision.chosen].keeps_grasp
+    assert all(np.isinf(c.score) for c in decision.candidates if not c.keeps_grasp)
+    assert decision.summary()["stranding"] == keeps.count(False)

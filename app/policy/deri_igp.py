@@ -28,7 +28,8 @@ One decision, for all agents at once:
    target, in the world frame, so agents with different subgoals stay comparable (distance to one's
    own subgoal would favour an agent whose subgoal is the box itself, which a pull that does nothing
    reaches).
-6. The next grasp (our addition). Iterative grasp-pull needs rope in the agent's grasp band next time:
+6. The next grasp (our addition). When only one agent has a grasp (one agent, or the other's rope is
+   out of its reach), iterative grasp-pull needs rope in that agent's grasp band next time:
    the ground cells its camera sees that the arm can grasp (what r marks when rope lies there). After
    a pull the rope lies roughly straight from the released pull point to the box, so a candidate whose
    segment from pull point to predicted box misses the band (less its outer REGRASP_INSET_M)
@@ -357,8 +358,12 @@ class DeRiIGP(Policy):
     # -- selection --------------------------------------------------------------------------------
 
     def _score(self, rows, maps: np.ndarray, obs: Observation) -> tuple[list[Candidate], bool]:
-        held = self.options.grasp == "held"  # DeRi-Bot never lets go of its rope: no next grasp to keep
-        bands = {id(p): None if held else self._band_world(p) for p, _, _ in rows}
+        # Step 6 applies when the run goes on through this one rope: one agent holds a grasp now. With
+        # two, the other agent acts next (in goal-reaching the rule cost 9 of 50 successes: it barred
+        # the sideways pulls that place the box near the target). DeRi-Bot never lets go of its rope.
+        agents = {p.index for p, _, _ in rows}
+        needed = len(agents) == 1 and self.options.grasp != "held"
+        bands = {id(p): self._band_world(p) if needed else None for p, _, _ in rows}
         result = score_outcomes(maps, np.stack([p.subgoal.mask for p, _, _ in rows]),
                                 [p.maps.window for p, _, _ in rows], [p.agent.T_world_base for p, _, _ in rows],
                                 np.asarray(obs.target_world, dtype=float), np.asarray(obs.box_world, dtype=float),
