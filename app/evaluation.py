@@ -3,7 +3,8 @@
 Episode i of a task has seed `seed + i` for every method, so every method meets the same boxes, ropes,
 agents and targets. Episodes run in worker processes (spawned: MuJoCo and torch do not survive a
 fork); each finished episode is written to `episodes/<method>/episode_<seed>.json` at once, and a
-later run with the same task and settings reuses those files, so a cut-short evaluation resumes.
+later run with the same task, settings, checkpoints and code reuses those files, so a cut-short
+evaluation resumes.
 """
 
 from __future__ import annotations
@@ -51,9 +52,22 @@ def episode_seeds(first_seed: int, episodes: int) -> list[tuple[int, int]]:
     return [(i, first_seed + i) for i in range(episodes)]
 
 
-def config_hash(task: Task, settings: Settings, method: Method, models_dir: Path) -> str:
+# The code an episode's outcome depends on: the application and the fake world.
+CODE_ROOT = Path(__file__).resolve().parents[1]
+CODE_FOLDERS = ("app", "sim_fakes", "calibration")
+
+
+def config_hash(task: Task, settings: Settings, method: Method, models_dir: Path, code: str | None = None) -> str:
     return content_hash({"task": asdict(task), "settings": asdict(settings), "method": method.name,
-                         "models": models_fingerprint(models_dir) if method.learned else None})
+                         "models": models_fingerprint(models_dir) if method.learned else None,
+                         "code": code if code is not None else code_fingerprint()})
+
+
+def code_fingerprint(root: Path = CODE_ROOT) -> str:
+    """The sources' contents: episodes a changed policy or world ran before are not resumed as if
+    today's code had run them (edit a rule, rerun into the same folder: the episodes run again)."""
+    files = sorted(p for folder in CODE_FOLDERS for p in (root / folder).rglob("*.py"))
+    return content_hash({str(p.relative_to(root)): file_sha256(p) for p in files})
 
 
 def models_fingerprint(models_dir: Path) -> dict[str, str]:
@@ -137,7 +151,8 @@ def evaluate(task_name: str, methods: list[Method], episodes: int, first_seed: i
             method.policy(settings, models_dir)
     seeds = episode_seeds(first_seed, episodes)
     records: dict[str, dict[int, dict]] = {m.name: {} for m in methods}
-    configs = {m.name: config_hash(task, settings, m, models_dir) for m in methods}  # hashes the checkpoints once
+    code = code_fingerprint()
+    configs = {m.name: config_hash(task, settings, m, models_dir, code) for m in methods}  # hashes files once
     jobs = []
     for index, seed in seeds:  # episode by episode across methods: partial results stay comparable
         for method in methods:

@@ -231,3 +231,15 @@ def test_learned_episodes_resume_only_with_the_same_checkpoints(tmp_path):
     after = config_hash(task, settings, learned, tmp_path), config_hash(task, settings, baseline, tmp_path)
     assert before[0] != after[0]
     assert before[1] == after[1]
+
+
+def test_episodes_resume_only_with_the_same_code(tmp_path):
+    """An edited policy or world reruns its episodes rather than resuming the old code's records."""
+    from app.evaluation import code_fingerprint
+
+    (tmp_path / "app").mkdir()
+    (tmp_path / "app" / "rule.py").write_text("THRESHOLD = 0.5\n")
+    before = code_fingerprint(tmp_path)
+    assert code_fingerprint(tmp_path) == before
+    (tmp_path / "app" / "rule.py").write_text("THRESHOLD = 0.4\n")
+    assert code_fingerprint(tmp_path) != before
