@@ -28,8 +28,8 @@ One decision, for all agents at once:
    target, in the world frame, so agents with different subgoals stay comparable (distance to one's
    own subgoal would favour an agent whose subgoal is the box itself, which a pull that does nothing
    reaches).
-6. The next grasp (our addition). When only one agent has a grasp (one agent, or the other's rope is
-   out of its reach), iterative grasp-pull needs rope in that agent's grasp band next time:
+6. The next grasp (our addition). With a single agent (distant acquisition), iterative grasp-pull
+   needs rope in that agent's grasp band next time:
    the ground cells its camera sees that the arm can grasp (what r marks when rope lies there). After
    a pull the rope lies roughly straight from the released pull point to the box, so a candidate whose
    segment from pull point to predicted box misses the band (less its outer REGRASP_INSET_M)
@@ -358,11 +358,12 @@ class DeRiIGP(Policy):
     # -- selection --------------------------------------------------------------------------------
 
     def _score(self, rows, maps: np.ndarray, obs: Observation) -> tuple[list[Candidate], bool]:
-        # Step 6 applies when the run goes on through this one rope: one agent holds a grasp now. With
-        # two, the other agent acts next (in goal-reaching the rule cost 9 of 50 successes: it barred
-        # the sideways pulls that place the box near the target). DeRi-Bot never lets go of its rope.
-        agents = {p.index for p, _, _ in rows}
-        needed = len(agents) == 1 and self.options.grasp != "held"
+        # Step 6 applies where the run goes on through one rope alone: a single agent. With two it cost
+        # successes in both two-agent tasks, by barring the sideways pulls that bring the box to the
+        # target: 21 of 50 in goal-reaching against 30 without when applied to every decision, 29 and
+        # 31 of 50 (goal-reaching, fixed-position; 30 and 35 without) when applied while only one agent
+        # had a grasp. DeRi-Bot never lets go of its rope.
+        needed = len(obs.agents) == 1 and self.options.grasp != "held"
         bands = {id(p): self._band_world(p) if needed else None for p, _, _ in rows}
         result = score_outcomes(maps, np.stack([p.subgoal.mask for p, _, _ in rows]),
                                 [p.maps.window for p, _, _ in rows], [p.agent.T_world_base for p, _, _ in rows],
