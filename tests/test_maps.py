@@ -153,3 +153,19 @@ def test_deri_maps_writes_a_sheet_and_the_arrays(tmp_path):
     blind = subprocess.run(cmd + ["maps", "--out", str(tmp_path)], capture_output=True, text=True, env=env)
     assert blind.returncode == 1 and len(blind.stderr.strip().splitlines()) == 1
     json.dumps(blind.stderr)  # printable
+
+
+def test_own_rope_only_drops_the_other_agents_rope_beyond_the_box():
+    w = 32
+    labels = np.full((w, w), OTHER, np.uint8)
+    labels[10:30, 8] = ROPE  # this agent's rope, from its reach (bottom) up to the box
+    labels[17, 8] = OTHER  # a one-cell gap, as a thin far rope leaves in the map
+    labels[9, 8] = OBJECT
+    labels[9, 9:30] = ROPE  # the other agent's rope leaves the box sideways
+    reach = np.zeros_like(labels)
+    reach[26:30, 8] = 1
+    own = maps.own_rope_only(labels, reach)
+    assert (own[10:30, 8] == labels[10:30, 8]).all()  # followed across the gap up to the box
+    assert own[9, 8] == OBJECT
+    assert (own[9, 12:30] == OTHER).all()  # past the box: not this agent's
+    assert (maps.own_rope_only(labels, np.zeros_like(reach)) == labels).all()  # nothing reachable to follow

@@ -135,6 +135,31 @@ def shrink_depth(depth_m: np.ndarray, size: int) -> np.ndarray:
         return np.where(count > 1e-6, total / count, 0.0).astype(np.float32)
 
 
+def own_rope_only(labels: np.ndarray, reach: np.ndarray, bridge: int = 2, barrier: int = 2) -> np.ndarray:
+    """s with only this agent's rope: the rope cells that connect to its reachable rope (r) without
+    passing the box. Another agent's rope, tied to the same box, shows in this camera from the box on;
+    the nets learned from one-rope scenes (app/datagen_scene.py), where it never appears.
+
+    Rope cells are followed in (2 bridge + 1)-square steps, which bridges gaps a thin or far rope
+    leaves in the w x w map, but not out of cells within `barrier` cells of the box, which is where the
+    ropes meet. Labels are returned unchanged when no rope is reachable (nothing to follow from)."""
+    rope = labels == ROPE
+    seeds = rope & (reach == 1)
+    if not seeds.any():
+        return labels
+    box = (labels == OBJECT).astype(np.uint8)
+    near_box = cv2.dilate(box, np.ones((2 * barrier + 1,) * 2, np.uint8)) > 0
+    step = np.ones((2 * bridge + 1,) * 2, np.uint8)
+    own, frontier = seeds.copy(), seeds & ~near_box
+    while frontier.any():
+        reached = (cv2.dilate(frontier.astype(np.uint8), step) > 0) & rope & ~own
+        own |= reached
+        frontier = reached & ~near_box
+    out = labels.copy()
+    out[rope & ~own] = OTHER
+    return out
+
+
 def shrink_labels(labels_full: np.ndarray, size: int) -> np.ndarray:
     out = np.full((size, size), OTHER, dtype=np.uint8)
     decided = np.zeros((size, size), dtype=bool)

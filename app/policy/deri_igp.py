@@ -58,6 +58,7 @@ from app.perception.maps import (
     ground_to_map_pixel,
     make_maps,
     map_pixel_to_ground,
+    own_rope_only,
     within_reach,
 )
 from app.perception.segmentation import ROPE
@@ -258,7 +259,7 @@ class DeRiIGP(Policy):
         target_base = agent.to_base(np.asarray(obs.target_world, dtype=float))[:2]
         subgoal = plan(self.options.planner, SRPMWindow(box_base[:2], self.config), target_base, self.config.reach_m)
         maps = make_maps(agent.frame, agent.labels, agent.calibration, box_base, subgoal.point, self.config)
-        maps = replace(maps, srpm=maps.srpm * subgoal.mask)
+        maps = replace(maps, labels=own_rope_only(maps.labels, maps.reach), srpm=maps.srpm * subgoal.mask)
         proposal = _Proposal(index, agent, maps, subgoal, self._grasp_band(agent))
         if held:
             proposal.grasp_pixel = self._held_end_pixel(agent, maps)
