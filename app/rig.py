@@ -20,6 +20,8 @@ from app.hardware.motion_guard import MotionGuard
 from app.workspace import Workspace
 from calibration.agent_calibration import AgentCalibration
 
+REPLAY_WAIT_MS = 5000  # one pipeline wait of a replayed recording (see _open_hardware_rig)
+
 
 @dataclass
 class Agent:
@@ -177,8 +179,12 @@ def _open_hardware_rig(request: RigRequest, settings, seed: int) -> Rig:
             calibration, extras = load_calibration(spec.calibration)
             spec = _calibrated(spec, extras)
             # A replay hands out every recorded frame in order, one per read: at the episode's pace,
-            # so each look sees the next frame, however long the arms took in between.
-            camera = D455Camera(spec.camera_serial, D455Settings(real_time=spec.replay is None), replay=spec.replay,
+            # so each look sees the next frame, however long the arms took in between. It keeps no
+            # frame rate, so its waits are long: on a loaded machine the file's first frames took over
+            # the live camera's 3 x 1 s, and the replay was given up as ended.
+            camera_settings = D455Settings(real_time=False, wait_timeout_ms=REPLAY_WAIT_MS) if spec.replay \
+                else D455Settings()
+            camera = D455Camera(spec.camera_serial, camera_settings, replay=spec.replay,
                                 record=_episode_recording(spec.record, seed), clock=clock)
             opened.append(camera.close)
             cameras.append(camera)

@@ -353,10 +353,7 @@ def test_pull_samples_spread_with_the_run_settings_variance(models_dir, settings
     assert spread[0.5] > 0.15  # sigma 0.71 m, cut to the workspace: far from it
 
 
-def test_the_next_grasp_rule_applies_to_a_single_agent(models_dir, observation, settings):
-    both = make_policy("deri-igp-gip", settings, models_dir, seed=5)
-    both.decide(observation)
-    assert all(c.keeps_grasp for c in both.last_decision.candidates)  # two agents: the other acts next
+def test_the_chosen_pull_keeps_a_next_grasp(models_dir, observation, settings):
     alone = make_policy("deri-igp-gip", settings, models_dir, seed=5)
     alone.decide(replace(observation, agents=observation.agents[:1]))
     decision = alone.last_decision

@@ -2,7 +2,10 @@
 
 One decision, for all agents at once:
 1. Per agent, the subgoal planner (LGP or GIP, app/policy/subgoals.py) turns the box and the target
-   into a local goal in the box's S-RPM window, and the maps d, s, r, v, p are made for it. v and p
+   into a local goal in the box's S-RPM window, and the maps d, s, r, v, p are made for it. s keeps
+   only the agent's own rope (maps.own_rope_only): the other agent's rope, tied to the same box, is in
+   view too, and the nets learned from one-rope scenes; with it in s, DPN's median error on the
+   executed pulls was 5.6 cm instead of 3.6 cm, and it underestimated how far the box went. v and p
    carry the subgoal, not the far target: the nets learned from one-step outcomes (hindsight goals).
    p is masked by the subgoal region (Fig. 2). When no camera sees the box (beyond the D455's depth
    range, as at the start of distant acquisition), the far end of the perceived rope stands in for it.
@@ -28,14 +31,18 @@ One decision, for all agents at once:
    target, in the world frame, so agents with different subgoals stay comparable (distance to one's
    own subgoal would favour an agent whose subgoal is the box itself, which a pull that does nothing
    reaches).
-6. The next grasp (our addition). With a single agent (distant acquisition), iterative grasp-pull
-   needs rope in that agent's grasp band next time:
+6. The next grasp (our addition). Iterative grasp-pull needs rope in the acting agent's grasp band
+   next time:
    the ground cells its camera sees that the arm can grasp (what r marks when rope lies there). After
    a pull the rope lies roughly straight from the released pull point to the box, so a candidate whose
    segment from pull point to predicted box misses the band (less its outer REGRASP_INSET_M)
    strands its rope, unless it is predicted to end the episode (within the stop distance). Without
    this, distant acquisition stalled: sideways pulls left the rope beyond the band, at 0.8 m from the
-   base where the arm's grasps end at 0.75 m, and the episode ended with no feasible action.
+   base where the arm's grasps end at 0.75 m, and the episode ended with no feasible action. In the
+   two-agent tasks every failure left one agent or both without a grasp (an agent's small pull let
+   its rope fall out of reach); there the rule took deri-igp-gip from 38 to 44 of 50 in goal-reaching
+   (runs/eval-goal-v7, -v8). Before s kept only the agent's own rope it cost successes instead
+   (21 against 30 of 50): DPN's predicted boxes were too poor for the rope's line through them.
 
 DeRi-Bot (grasp None): each gripper already holds its rope's end; there is no GPN. The held end (the
 tool centre point) is the pull's start and, drawn into s, the grasp pixel PPN and DPN see; the same
@@ -359,12 +366,8 @@ class DeRiIGP(Policy):
     # -- selection --------------------------------------------------------------------------------
 
     def _score(self, rows, maps: np.ndarray, obs: Observation) -> tuple[list[Candidate], bool]:
-        # Step 6 applies where the run goes on through one rope alone: a single agent. With two it cost
-        # successes in both two-agent tasks, by barring the sideways pulls that bring the box to the
-        # target: 21 of 50 in goal-reaching against 30 without when applied to every decision, 29 and
-        # 31 of 50 (goal-reaching, fixed-position; 30 and 35 without) when applied while only one agent
-        # had a grasp. DeRi-Bot never lets go of its rope.
-        needed = len(obs.agents) == 1 and self.options.grasp != "held"
+        # DeRi-Bot never lets go of its rope: it needs no next grasp.
+        needed = self.options.grasp != "held"
         bands = {id(p): self._band_world(p) if needed else None for p, _, _ in rows}
         result = score_outcomes(maps, np.stack([p.subgoal.mask for p, _, _ in rows]),
                                 [p.maps.window for p, _, _ in rows], [p.agent.T_world_base for p, _, _ in rows],
