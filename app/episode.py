@@ -181,6 +181,8 @@ def run_episode(
         action = policy.decide(obs)
         if action is None:
             reason = NO_ACTION
+            if (decision := policy.explain()) is not None:  # why there was none (DeRi-IGP: all predicted worse)
+                log.write({"type": "no-action", "episode_seed": seed, "step": result.steps + 1, "decision": decision})
             break
         record = _execute(rig, action, settings, obs, result.steps + 1, turns, log, seed)
         result.steps += 1

@@ -307,6 +307,27 @@ def test_selection_with_lgp_is_the_plain_nearest_prediction():
     assert int(np.argmin(result.scores)) == 1
 
 
+AWAY = np.array([3.0, 0.9])  # beside the box, further from the target (2.19 m) than the box is (2 m)
+
+
+def test_a_pull_predicted_only_to_move_the_box_away_is_declined():
+    assert _score([AWAY], "gip").declined
+    staying = _score([AWAY, BOX_XY], "gip")  # the box staying put: rope is moved, no harm predicted
+    assert not staying.declined and int(np.argmin(staying.scores)) == 1
+    assert not _score([AWAY, IN_REGION], "gip").declined  # progress competes
+
+
+def test_the_policy_takes_no_action_when_it_declines(models_dir, observation, settings):
+    policy = make_policy("deri-igp-gip", settings, models_dir)
+    box = np.asarray(observation.box_world, dtype=float)
+    # the target under the box: every candidate's predicted box lies further from it than a pixel
+    action = policy.decide(replace(observation, target_world=box))
+    decision = policy.last_decision
+    best = decision.candidates[decision.chosen]
+    assert best.score > decision.agents[0].maps.window.resolution
+    assert action is None and decision.declined and policy.explain()["declined"]
+
+
 def test_a_tail_inside_the_region_does_not_count():
     win = SRPMWindow(BOX_XY, MapConfig())
     goal = plan_gip(win, TARGET, 0.85)

@@ -3,7 +3,7 @@
 One decision, for all agents at once:
 1. Per agent, the subgoal planner (LGP or GIP, app/policy/subgoals.py) turns the box and the target
    into a local goal in the box's S-RPM window, and the maps d, s, r, v, p are made for it. s keeps
-   only the agent's own rope (maps.own_rope_only): the other agent's rope, tied to the same box, is in
+   only the agent's own rope (maps.own_rope_only; not for DeRi-Bot, which did better with every rope): the other agent's rope, tied to the same box, is in
    view too, and the nets learned from one-rope scenes; with it in s, DPN's median error on the
    executed pulls was 5.6 cm instead of 3.6 cm, and it underestimated how far the box went. v and p
    carry the subgoal, not the far target: the nets learned from one-step outcomes (hindsight goals).
@@ -43,6 +43,13 @@ One decision, for all agents at once:
    its rope fall out of reach); there the rule took deri-igp-gip from 38 to 44 of 50 in goal-reaching
    (runs/eval-goal-v7, -v8). Before s kept only the agent's own rope it cost successes instead
    (21 against 30 of 50): DPN's predicted boxes were too poor for the rope's line through them.
+7. No pull predicted to do harm (our addition). When even the chosen candidate's predicted box is
+   further from the target than the box is now (by more than a pixel of the window), the policy
+   takes no action (Decision.declined) and the episode ends with the box where it is, instead of
+   pulling it away until rule (ii) of Section V-C ends it three steps later. A pull predicted to
+   leave the box in place still goes ahead: it brings rope into reach. In goal-reaching this took
+   deri-igp-gip from 44 to 46 of 50 and lost none (runs/eval-goal-v9): twice an agent without rope in
+   reach was left with pulls only away from a target 0.11-0.16 m off.
 
 DeRi-Bot (grasp None): each gripper already holds its rope's end; there is no GPN. The held end (the
 tool centre point) is the pull's start and, drawn into s, the grasp pixel PPN and DPN see; the same
@@ -156,6 +163,7 @@ class Decision:
     target_world: np.ndarray
     competed_on_region: bool  # True: some candidate was predicted to reach its region and make progress
     box_estimated: bool = False  # the box was not seen: box_world is the far end of the perceived rope
+    declined: bool = False  # even the chosen candidate was predicted to move the box away: no action
 
     @property
     def dropped(self) -> int:
@@ -174,6 +182,7 @@ class Decision:
             "stranding": sum(not c.keeps_grasp for c in self.candidates),
             "box_world": self.box_world.tolist(),
             "box_estimated": self.box_estimated,
+            "declined": self.declined,
             "subgoals_base": [a.subgoal.point.tolist() for a in self.agents],
             "scores": [_finite(c.score) for c in self.candidates],
         }
@@ -243,10 +252,12 @@ class DeRiIGP(Policy):
             np.stack([p.maps.depth for p, _, _ in rows]), np.stack([p.maps.labels for p, _, _ in rows]),
             np.stack([p.grasp_pixel for p, _, _ in rows]), np.stack([q for _, q, _ in rows]),
             [p.maps.window for p, _, _ in rows]))
-        candidates, on_region = self._score(rows, maps, obs)
+        candidates, on_region, declined = self._score(rows, maps, obs)
         chosen = int(np.argmin([c.score for c in candidates]))
         self.last_decision = Decision(self.name, agents, candidates, maps, chosen, np.asarray(obs.box_world, float),
-                                      np.asarray(obs.target_world, float), on_region, estimated)
+                                      np.asarray(obs.target_world, float), on_region, estimated, declined)
+        if declined:
+            return None
         best = candidates[chosen]
         return IGPAction(best.agent, best.grasp_base, (best.pull_base,))
 
@@ -266,7 +277,10 @@ class DeRiIGP(Policy):
         target_base = agent.to_base(np.asarray(obs.target_world, dtype=float))[:2]
         subgoal = plan(self.options.planner, SRPMWindow(box_base[:2], self.config), target_base, self.config.reach_m)
         maps = make_maps(agent.frame, agent.labels, agent.calibration, box_base, subgoal.point, self.config)
-        maps = replace(maps, labels=own_rope_only(maps.labels, maps.reach), srpm=maps.srpm * subgoal.mask)
+        # DeRi-Bot keeps every rope in s, its better variant: with only its own it reached 3 of 50 in
+        # fixed-position, with every rope 10 (runs/eval-fixed-bot-own, -allropes).
+        labels = maps.labels if held else own_rope_only(maps.labels, maps.reach)
+        maps = replace(maps, labels=labels, srpm=maps.srpm * subgoal.mask)
         proposal = _Proposal(index, agent, maps, subgoal, self._grasp_band(agent))
         if held:
             proposal.grasp_pixel = self._held_end_pixel(agent, maps)
@@ -365,7 +379,7 @@ class DeRiIGP(Policy):
 
     # -- selection --------------------------------------------------------------------------------
 
-    def _score(self, rows, maps: np.ndarray, obs: Observation) -> tuple[list[Candidate], bool]:
+    def _score(self, rows, maps: np.ndarray, obs: Observation) -> tuple[list[Candidate], bool, bool]:
         # DeRi-Bot never lets go of its rope: it needs no next grasp.
         needed = self.options.grasp != "held"
         bands = {id(p): self._band_world(p) if needed else None for p, _, _ in rows}
@@ -378,7 +392,7 @@ class DeRiIGP(Policy):
                                 result.world[k], bool(result.in_region[k]), bool(result.keeps_grasp[k]),
                                 float(result.scores[k]))
                       for k, (p, q, proposed) in enumerate(rows)]
-        return candidates, result.on_region
+        return candidates, result.on_region, result.declined
 
     def _band_world(self, p: _Proposal) -> np.ndarray:
         """The agent's grasp band less its outer REGRASP_INSET_M, world x, y."""
@@ -397,12 +411,13 @@ class Scores:
     keeps_grasp: np.ndarray  # (B,) bool
     scores: np.ndarray  # (B,) predicted box-target distance; inf: not in the running
     on_region: bool  # whether candidates competed on their in-region readings
+    declined: bool = False  # step 7: even the best score is further from the target than the box is now
 
 
 def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow], T_world_base: list[np.ndarray],
                    target_world: np.ndarray, box_world: np.ndarray, pulls_world: np.ndarray | None = None,
                    bands_world: list[np.ndarray | None] | None = None, stop_distance: float = 0.0) -> Scores:
-    """Steps 5 and 6 of the module's note, on DPN's (B, w, w) outcome maps and each candidate's region
+    """Steps 5 to 7 of the module's note, on DPN's (B, w, w) outcome maps and each candidate's region
     mask; `pulls_world` (B, 2) and `bands_world` (per candidate its agent's grasp band, world x, y; None:
     no next grasp needed) for step 6, which is skipped without them."""
     now = float(np.linalg.norm(box_world - target_world))
@@ -429,7 +444,10 @@ def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow
         return Scores(np.where(in_region[:, None], region_rc, full_rc),
                       np.where(in_region[:, None], region_world, full_world), in_region, keeps,
                       np.where(progress, d_region, np.inf), True)
-    return Scores(full_rc, full_world, in_region, keeps, np.where(eligible, d_full, np.inf), False)
+    scores = np.where(eligible, d_full, np.inf)
+    best = int(np.argmin(scores))
+    return Scores(full_rc, full_world, in_region, keeps, scores, False,
+                  declined=bool(scores[best] > now + windows[best].resolution))
 
 
 def rope_meets_band(pull_xy: np.ndarray, box_xy: np.ndarray, band_xy: np.ndarray, tolerance: float = 0.03) -> bool:
