@@ -71,7 +71,7 @@ def run(
     agents: int = typer.Option(2, "--agents", min=1, max=6, help="Number of agents (fake world)."),
     episodes: int = typer.Option(1, "--episodes", min=1, help="Episodes to run."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of the first episode; episode i uses seed+i."),
-    policy: str = typer.Option("tda", "--policy", help="Which method decides the actions: tda, g-tda, deri-igp-gip, "
+    policy: str = typer.Option("deri-igp-gip", "--policy", help="Which method decides the actions: deri-igp-gip, tda, g-tda, "
                                "deri-igp-lgp, deri-igp-ns, deri-igp-rg; with --fake also tda-oracle, "
                                "g-tda-oracle, deri-bot."),
     out: Path = typer.Option(Path("runs/latest"), "--out", help="Folder for summary.json, events.jsonl, PNGs."),

@@ -20,7 +20,7 @@ from app.session import Session
 from app.settings import Settings
 from app.turn_taking import DEFAULT_TIMEOUT_S, TurnTaking
 
-OUTPUTS = ("summary.json", "events.jsonl", "episode_*.png")
+OUTPUTS = ("summary.json", "events.jsonl", "episode_*.png", "decisions/episode_*.png")
 
 
 def clear_outputs(out: Path) -> None:
@@ -70,11 +70,16 @@ def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds:
             TimeElapsedColumn(), console=console, transient=True, disable=len(seeds) == 1,
         ) as progress:
             bar = progress.add_task("episodes", total=len(seeds))
+
+            def show_step(seed: int, rec: StepRecord) -> None:
+                console.print(describe_step(seed, rec))
+                if session is None:  # a study session's folder holds only what its README lists
+                    policy.plot_decision(out / "decisions" / f"episode_{seed:04d}_step_{rec.step:02d}.png")
             for seed in seeds:
                 rig, pending = pending or open_episode(request, settings, seed), None
                 with rig:
                     result = run_episode(rig, policy, settings, seed, log,
-                                         on_step=lambda rec, seed=seed: console.print(describe_step(seed, rec)),
+                                         on_step=lambda rec, seed=seed: show_step(seed, rec),
                                          turns=turn_taking_for(rig, request, human_timeout),
                                          frames=(lambda step, seed=seed: session.frame_sink(seed, step))
                                          if session is not None else None)

@@ -33,6 +33,9 @@ def test_a_fake_run_with_the_learned_policy_weighs_eleven_candidates_per_agent(t
         assert 1 <= agents <= 2
         assert decision["candidates"] + decision["dropped"] == 11 * agents  # PPN's pull + 10 samples each
         assert decision["chosen"]["agent"] == step["agent"]
+    pngs = sorted((tmp_path / "decisions").glob("episode_0003_step_*.png"))  # what each decision weighed
+    assert [p.name for p in pngs] == [f"episode_0003_step_{s['step']:02d}.png" for s in steps]
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
 
 
 def test_a_run_ends_without_a_pull_predicted_only_to_do_harm(tmp_path):

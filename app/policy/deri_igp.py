@@ -264,6 +264,13 @@ class DeRiIGP(Policy):
     def explain(self) -> dict | None:
         return self.last_decision.summary() if self.last_decision is not None else None
 
+    def plot_decision(self, path: Path) -> bool:
+        if self.last_decision is None:
+            return False
+        path.parent.mkdir(parents=True, exist_ok=True)
+        plot_decision(self.last_decision, path)
+        return True
+
     # -- per agent: subgoal and maps --------------------------------------------------------------
 
     def _prepare(self, index: int, agent: AgentObservation, obs: Observation) -> _Proposal | None:

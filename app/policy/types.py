@@ -66,3 +66,8 @@ class Policy:
     def explain(self) -> dict | None:
         """What the last decision weighed, as a JSON-able dict for the event log; None if nothing to say."""
         return None
+
+    def plot_decision(self, path) -> bool:
+        """Draw the last decision (maps, candidates, the chosen pull) as a PNG at `path`; False when
+        this policy has nothing to draw."""
+        return False
