@@ -3,7 +3,8 @@
 One decision, for all agents at once:
 1. Per agent, the subgoal planner (LGP or GIP, app/policy/subgoals.py) turns the box and the target
    into a local goal in the box's S-RPM window, and the maps d, s, r, v, p are made for it. s keeps
-   only the agent's own rope (maps.own_rope_only; not for DeRi-Bot, which did better with every rope): the other agent's rope, tied to the same box, is in
+   only the agent's own rope (maps.own_rope_only; not for DeRi-Bot, which did better with every
+   rope): the other agent's rope, tied to the same box, is in
    view too, and the nets learned from one-rope scenes; with it in s, DPN's median error on the
    executed pulls was 5.6 cm instead of 3.6 cm, and it underestimated how far the box went. v and p
    carry the subgoal, not the far target: the nets learned from one-step outcomes (hindsight goals).
