@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import platform
 import statistics
 import tempfile
 import time
@@ -81,6 +82,18 @@ def measure(rig, settings, policy, repeats: int) -> dict[str, list[float]]:
     return out
 
 
+def cpu_model() -> str:
+    """The processor's name, so that figures from different machines are not compared unawares (the
+    same decision took 74 ms on one 2-core machine of this project and 184 ms on another)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "processor unknown"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=20)
@@ -118,7 +131,8 @@ def main() -> None:
                 agent.camera = camera
             rig.close()
     console.print(table)
-    console.print(f"goal: <= 150 ms median; {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}. Other "
+    console.print(f"goal: <= 150 ms median; {os.cpu_count()} CPUs ({cpu_model()}), load average "
+                  f"{os.getloadavg()[0]:.1f}. Other "
                   "work on the machine slows the wall times; with one torch thread the CPU time is about what a "
                   "decision takes on an otherwise idle machine")
 

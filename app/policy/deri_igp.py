@@ -390,7 +390,10 @@ class DeRiIGP(Policy):
     def _score(self, rows, maps: np.ndarray, obs: Observation) -> tuple[list[Candidate], bool, bool]:
         # DeRi-Bot never lets go of its rope: it needs no next grasp.
         needed = self.options.grasp != "held"
-        bands = {id(p): self._band_world(p) if needed else None for p, _, _ in rows}
+        bands: dict[int, np.ndarray | None] = {}
+        for p, _, _ in rows:  # once per agent, not per candidate
+            if id(p) not in bands:
+                bands[id(p)] = self._band_world(p) if needed else None
         result = score_outcomes(maps, np.stack([p.subgoal.mask for p, _, _ in rows]),
                                 [p.maps.window for p, _, _ in rows], [p.agent.T_world_base for p, _, _ in rows],
                                 np.asarray(obs.target_world, dtype=float), np.asarray(obs.box_world, dtype=float),
