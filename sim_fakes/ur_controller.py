@@ -32,8 +32,8 @@ import numpy as np
 from app.hardware import ur5e_kinematics as ur5e
 from app.hardware.ur_pose import matrix_to_pose, pose_to_matrix
 from sim_fakes.robotiq_emulator import RobotiqEmulator
-from sim_fakes.ur_motion import (PathMotion, ServoMotion, Unreachable, VelocityMotion, joint_motion,
-                                 linear_motion)
+from sim_fakes.ur_motion import (PathMotion, PlannedMotion, ServoMotion, Unreachable, VelocityMotion,
+                                 joint_motion, linear_motion)
 
 log = logging.getLogger(__name__)
 
@@ -433,7 +433,8 @@ class URControllerEmulator:
         if cmd == 1:
             self.motion = joint_motion(self.q, target, speed, acc)
         else:
-            self.motion = linear_motion(self.q, pose_to_matrix(target), speed, acc, self.T_flange_tcp)
+            q0, goal, tcp = self.q.copy(), pose_to_matrix(target), self.T_flange_tcp.copy()
+            self.motion = PlannedMotion(lambda: linear_motion(q0, goal, speed, acc, tcp), f"emulator {self.host}")
         self.motion_count += 1
         self.motion_async = asynchronous
         self.last_move = {"cmd": cmd, "speed": float(speed), "acceleration": float(acc)}
@@ -445,7 +446,7 @@ class URControllerEmulator:
     def _async_progress(self) -> int:
         """output_int_register_2: bits 24-30 op id, bit 15 running, bits 0-14 progress."""
         op = (self.motion_count & 0x7F) << 24
-        if isinstance(self.motion, PathMotion) and self.motion_async:
+        if isinstance(self.motion, (PathMotion, PlannedMotion)) and self.motion_async:
             return op | (1 << 15) | int(self.motion.progress() * 0x7FFF)
         return op
 

@@ -2,12 +2,16 @@
 
 Each motion is stepped by the emulator's 500 Hz control loop (the rate of an e-Series controller,
 UR_PROTOCOLS.md) and returns the joint angles for that tick. Straight-line moves are solved for joint
-angles once, when commanded, and interpolated afterwards, so a tick costs microseconds, not an IK solve.
+angles once, when commanded, in a helper thread (PlannedMotion), and interpolated afterwards, so a tick
+costs microseconds, not an IK solve, and the loop never waits for the solve.
 """
 
 from __future__ import annotations
 
+import logging
 import math
+import threading
+from typing import Callable
 
 import numpy as np
 
@@ -16,6 +20,8 @@ from app.hardware.ur_pose import matrix_to_rotvec, rotvec_to_matrix
 
 PATH_SAMPLE_M = 0.002  # IK samples along a straight move; the line between them bends < 0.01 mm
 MAX_JOINT_SPEED = math.pi  # rad/s, UR5e datasheet
+
+log = logging.getLogger(__name__)
 
 
 class Unreachable(Exception):
@@ -82,6 +88,53 @@ class PathMotion:
 
     def progress(self) -> float:
         return min(self.t / self.profile.duration, 1.0) if self.profile.duration > 0 else 1.0
+
+
+class PlannedMotion:
+    """A path motion whose joint path a helper thread is still solving. Until it is ready the arm holds
+    still and counts as moving, while the control loop and the RTDE stream go on: solving a 1 m line
+    (500 IK samples) took 0.7 s on a slow 2-core machine, longer than the 0.5 s the client's watchdog
+    allows a silent controller (a real controller never stops streaming). A path with no joint
+    solution ends the move where it started, as the controller refuses it."""
+
+    def __init__(self, plan: Callable[[], PathMotion], what: str):
+        self._plan, self._what = plan, what  # what: the emulator's name, for its log line
+        self.motion: PathMotion | None = None
+        self._error: Unreachable | None = None
+        self._cancelled = False
+        self.done = False
+        self._solver = threading.Thread(target=self._solve, name="ur-emulator-path", daemon=True)
+        self._solver.start()
+
+    def _solve(self) -> None:
+        try:
+            self.motion = self._plan()
+        except Unreachable as exc:
+            self._error = exc
+
+    def step(self, dt: float, q: np.ndarray) -> np.ndarray:
+        if self._cancelled:
+            self.done = True
+            return q
+        if self.motion is None:
+            if self._solver.is_alive():
+                return q  # still solving: hold still
+            if self._error is not None:
+                log.warning("%s: %s", self._what, self._error)
+            self.done = True
+            return q
+        q = self.motion.step(dt, q)
+        self.done = self.motion.done
+        return q
+
+    def stop(self, deceleration: float) -> None:
+        if self.motion is None:
+            self._cancelled = True  # not started yet: it stops where it is
+        else:
+            self.motion.stop(deceleration)
+
+    def progress(self) -> float:
+        return 0.0 if self.motion is None else self.motion.progress()
 
 
 def linear_motion(q0: np.ndarray, T_goal: np.ndarray, speed: float, acceleration: float,

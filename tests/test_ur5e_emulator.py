@@ -6,7 +6,9 @@ run with a traceback instead of letting it hang.
 """
 
 import faulthandler
+import logging
 import socket
+import threading
 import time
 
 import numpy as np
@@ -14,6 +16,7 @@ import pytest
 
 from sim_fakes.ur_controller import URControllerEmulator
 from sim_fakes.ur_controller_process import EmulatorProcess
+from sim_fakes.ur_motion import PathMotion, PlannedMotion, Unreachable
 
 @pytest.fixture(autouse=True)
 def hang_guard():
@@ -214,3 +217,44 @@ def test_only_loopback_addresses_and_clean_shutdown():
     emu.stop()
     with pytest.raises(OSError):  # nothing listens any more
         socket.create_connection((emu.host, 30004), timeout=1.0).close()
+
+
+def _path_along_joint_0(length: float = 0.2) -> PathMotion:
+    qs = np.zeros((3, 6))
+    qs[:, 0] = [0.0, length / 2, length]
+    return PathMotion(np.array([0.0, length / 2, length]), qs, speed=1.0, acceleration=10.0)
+
+
+def test_a_straight_move_is_solved_beside_the_control_loop_which_holds_still_until_it_is_ready(caplog):
+    ready = threading.Event()
+
+    def plan():
+        ready.wait(5.0)
+        return _path_along_joint_0()
+
+    held = np.full(6, 0.3)
+    motion = PlannedMotion(plan, "emulator test")
+    for _ in range(5):  # the solve is not done: every tick keeps the arm where it is
+        assert np.array_equal(motion.step(0.002, held), held) and not motion.done
+    assert motion.progress() == 0.0
+    ready.set()
+    motion._solver.join(5.0)  # noqa: SLF001 - the test waits for the helper it released
+    q = held
+    while not motion.done:
+        q = motion.step(0.01, q)
+    assert q[0] == pytest.approx(0.2) and motion.progress() == 1.0
+
+    later = threading.Event()
+    cancelled = PlannedMotion(lambda: later.wait(5.0) and _path_along_joint_0(), "emulator test")
+    cancelled.stop(1.0)  # stopped before it started: it ends where the arm is
+    assert np.array_equal(cancelled.step(0.002, held), held) and cancelled.done
+    later.set()
+
+    def unreachable():
+        raise Unreachable("no joint solution at 40% of the line")
+
+    refused = PlannedMotion(unreachable, "emulator test")
+    refused._solver.join(5.0)  # noqa: SLF001
+    with caplog.at_level(logging.WARNING):
+        assert np.array_equal(refused.step(0.002, held), held) and refused.done
+    assert "no joint solution" in caplog.text
