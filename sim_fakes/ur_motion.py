@@ -116,9 +116,9 @@ class PlannedMotion:
         if self._cancelled:
             self.done = True
             return q
-        if self.motion is None:
-            if self._solver.is_alive():
-                return q  # still solving: hold still
+        if self.motion is None and self._solver.is_alive():
+            return q  # still solving: hold still
+        if self.motion is None:  # read again once the solver has ended: it may have just finished
             if self._error is not None:
                 log.warning("%s: %s", self._what, self._error)
             self.done = True
