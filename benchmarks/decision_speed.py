@@ -84,7 +84,7 @@ def measure(rig, settings, policy, repeats: int) -> dict[str, list[float]]:
 
 def cpu_model() -> str:
     """The processor's name, so that figures from different machines are not compared unawares (the
-    same decision took 74 ms on one 2-core machine of this project and 184 ms on another)."""
+    same decision took 74 ms median on one 2-core machine of this project and 205-263 ms on another)."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
