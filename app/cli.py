@@ -71,6 +71,9 @@ def run(
     agents: int = typer.Option(2, "--agents", min=1, max=6, help="Number of agents (fake world)."),
     episodes: int = typer.Option(1, "--episodes", min=1, help="Episodes to run."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of the first episode; episode i uses seed+i."),
+    max_steps: Optional[int] = typer.Option(None, "--max-steps", min=1,
+                                            help="End an episode after this many actions (default: the "
+                                                 "settings', 20); a short dry run on a new rig."),
     policy: str = typer.Option("deri-igp-gip", "--policy", help="Which method decides the actions: deri-igp-gip, tda, g-tda, "
                                "deri-igp-lgp, deri-igp-ns, deri-igp-rg; with --fake also tda-oracle, "
                                "g-tda-oracle, deri-bot."),
@@ -87,7 +90,7 @@ def run(
 ) -> None:
     """Run goal-reaching episodes and report SR, SO, FO and SC."""
     params = dict(fake=fake, robot=robot, camera=camera, agents=agents, episodes=episodes, seed=seed,
-                  policy=policy, human=human.value, human_behaviour=human_behaviour.value,
+                  max_steps=max_steps, policy=policy, human=human.value, human_behaviour=human_behaviour.value,
                   human_timeout=human_timeout, hosts=host, serials=serial,
                   record=str(record) if record else None, replay=str(replay) if replay else None,
                   config=str(config) if config else None)
@@ -148,6 +151,8 @@ def execute_run(params: dict, out: Path, session_folder: Path | None, survey: bo
             params.get("serials", []), params.get("record"), params.get("replay"), _operator_confirms)
         params = {**params, "robot": request.robot, "camera": request.camera, "agents": request.n_agents}
         robot = f"{request.robot} at {', '.join(a.host for a in request.agents)}, camera {request.camera}"
+    if params.get("max_steps"):  # the flag over the config file's settings
+        settings = replace(settings, max_steps=params["max_steps"])
     session = None
     if session_folder is not None:
         session = Session(session_folder)

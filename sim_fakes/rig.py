@@ -25,9 +25,28 @@ from sim_fakes.world import IMAGE_HEIGHT, IMAGE_WIDTH, SimWorld, T_base_camera
 
 
 MONITOR_WIDTH, MONITOR_HEIGHT = 212, 120  # quarter-size views for watching the human: cheap to render
+# Under software GL a frame's cost is mostly fixed, not per pixel: resolving the 4x multisampled
+# offscreen buffer (sized for the full camera) and tessellating the ropes' 55 capsules at 28 x 16.
+# Without multisampling and at 8 x 8 a monitor frame takes 17 instead of 65 ms (measured, Xeon 2.0 GHz),
+# and 0.8% of its pixels differ by over 30 levels (edges): a hand or a moved rope shows the same.
+MONITOR_QUALITY = {"offsamples": 0, "numslices": 8, "numstacks": 8}
 
 # (world, agent index, guard) -> the agent's arm and gripper
 ArmMaker = Callable[[SimWorld, int, MotionGuard], tuple[Arm, Gripper]]
+
+
+def monitor_renderer(model: mujoco.MjModel) -> mujoco.Renderer:
+    """A renderer for the human-watch views. The quality settings are read when the GL context is
+    made, so they are set only for that and restored: the perception cameras render as before."""
+    quality = model.vis.quality
+    saved = {name: getattr(quality, name) for name in MONITOR_QUALITY}
+    try:
+        for name, value in MONITOR_QUALITY.items():
+            setattr(quality, name, value)
+        return mujoco.Renderer(model, MONITOR_HEIGHT, MONITOR_WIDTH)
+    finally:
+        for name, value in saved.items():
+            setattr(quality, name, value)
 
 
 def build_fake_rig(request: RigRequest, seed: int, settings, appearance: Appearance = PLAIN) -> Rig:
@@ -89,7 +108,7 @@ def _build_rig(request: RigRequest, seed: int, settings, specs: list[AgentSpec |
             )
         monitors, human = [], None
         if with_human:
-            small = mujoco.Renderer(world.model, MONITOR_HEIGHT, MONITOR_WIDTH)
+            small = monitor_renderer(world.model)
             renderers.append(small)
             monitors = [FakeRGBDCamera(world, small, i, seed=seed * 1000 + 100 + i, depth=False, appearance=appearance)
                         for i in range(n_agents)]

@@ -19,7 +19,8 @@ def deri(*args, cwd=None):
 @pytest.fixture(scope="module")
 def fake_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
-    result = deri("run", "--fake", "--episodes", "2", "--seed", "5", "--out", str(out))
+    # Three actions per episode are enough for every file and field (full episodes: benchmarks, eval).
+    result = deri("run", "--fake", "--episodes", "2", "--seed", "5", "--max-steps", "3", "--out", str(out))
     return out, result
 
 
@@ -33,7 +34,7 @@ def test_fake_run_writes_summary_events_and_plots(fake_run):
     assert [e["seed"] for e in summary["episodes"]] == [5, 6]
     for e in summary["episodes"]:
         assert set(e) >= {"seed", "success", "shortest_offset", "final_offset", "steps"}
-        assert e["steps"] >= 1
+        assert 1 <= e["steps"] <= 3  # --max-steps ends the episode
         assert e["final_offset"] >= e["shortest_offset"] >= 0
     steps = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
     step_events = [s for s in steps if s["type"] == "step"]
@@ -47,7 +48,7 @@ def test_fake_run_writes_summary_events_and_plots(fake_run):
 
 def test_same_seed_gives_the_same_summary(fake_run, tmp_path):
     out, _ = fake_run
-    again = deri("run", "--fake", "--episodes", "2", "--seed", "5", "--out", str(tmp_path))
+    again = deri("run", "--fake", "--episodes", "2", "--seed", "5", "--max-steps", "3", "--out", str(tmp_path))
     assert again.returncode == 0, again.stderr
     assert (tmp_path / "summary.json").read_text() == (out / "summary.json").read_text()
 
@@ -100,7 +101,7 @@ def test_ctrl_c_stops_cleanly_and_keeps_what_was_logged(tmp_path):
     env = dict(os.environ, MUJOCO_GL="egl", COLUMNS="200", PYTHONUNBUFFERED="1")
     # A job started in the background inherits an ignored SIGINT; a terminal's Ctrl-C is not ignored.
     restore_ctrl_c = lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)  # noqa: E731
-    proc = subprocess.Popen(DERI + ["run", "--fake", "--episodes", "20", "--out", str(tmp_path)],
+    proc = subprocess.Popen(DERI + ["run", "--fake", "--episodes", "20", "--max-steps", "2", "--out", str(tmp_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             preexec_fn=restore_ctrl_c)
     # Interrupt after the first episode has ended, as a person pressing Ctrl-C would.

@@ -58,7 +58,7 @@ def test_session_run_survey_and_export_hold_nothing_identifying(tmp_path):
     assert new_session(root, key).returncode == 0
     folder = root / "pilot" / "P001"
     run = deri("run", "--fake", "--human", "sim", "--human-timeout", "1", "--episodes", "1",
-               "--session", str(folder), stdin=SURVEY_ANSWERS)
+               "--max-steps", "3", "--session", str(folder), stdin=SURVEY_ANSWERS)
     assert run.returncode == 0, run.stderr
     meta = json.loads((folder / "session.json").read_text())
     assert meta["status"] == "complete" and meta["consent"]["given"]
@@ -95,7 +95,8 @@ def test_kill_9_loses_at_most_one_event_and_the_session_resumes(tmp_path):
     assert new_session(root, answer="y\n").returncode == 0
     folder = root / "pilot" / "P001"
     env = dict(os.environ, MUJOCO_GL="egl", COLUMNS="200")
-    proc = subprocess.Popen(DERI + ["run", "--fake", "--episodes", "3", "--no-survey", "--session", str(folder)],
+    proc = subprocess.Popen(DERI + ["run", "--fake", "--episodes", "3", "--max-steps", "2", "--no-survey",
+                                     "--session", str(folder)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     log = folder / "events.jsonl"
     deadline = time.monotonic() + 300
