@@ -10,7 +10,7 @@ demo: $(STAMP)
 	$(VENV)/bin/deri run --fake
 
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -q
+	$(VENV)/bin/python -m pytest -q -n auto --dist loadgroup
 
 bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/sim_speed.py

@@ -27,3 +27,15 @@ def tool_down(x: float, y: float, z: float) -> np.ndarray:
     T[:3, :3] = np.diag([1.0, -1.0, -1.0])
     T[:3, 3] = [x, y, z]
     return T
+
+
+def pytest_collection_modifyitems(config, items):
+    """For `pytest -n N` (pytest-xdist, `make test`): the tests of a module that share a module-scoped
+    fixture run in one worker, so the fixture (a fake run, a dataset, 60 audited sessions) is built
+    once; and the turn-taking audit, the longest by far, goes first so the rest fill the other worker."""
+    for item in items:
+        defs = getattr(item, "_fixtureinfo", None)
+        shared = defs is not None and any(fd.scope == "module" for fds in defs.name2fixturedefs.values() for fd in fds)
+        if shared:
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+    items.sort(key=lambda item: item.module.__name__ != "test_turn_taking")  # a stable sort: the rest keep their order

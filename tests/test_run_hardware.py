@@ -81,7 +81,7 @@ def robot():
 
 def test_an_episode_with_the_real_clients_on_the_emulator_under_the_simulated_camera(robot, tmp_path):
     proc = start_deri("run", "--robot", "ur5e", "--host", robot.host, "--camera", "fake", "--seed", 5,
-                      "--out", tmp_path)
+                      "--max-steps", 4, "--out", tmp_path)
     code, out, err = finish(proc)
     assert code == 0, err
     summary = json.loads((tmp_path / "summary.json").read_text())

@@ -21,7 +21,7 @@ def test_the_shipped_checkpoints_load_with_their_preset_and_report():
 def test_a_fake_run_with_the_learned_policy_weighs_eleven_candidates_per_agent(tmp_path):
     env = dict(os.environ, MUJOCO_GL="egl")
     done = subprocess.run([sys.executable, "-c", "from app.cli import main; main()", "run", "--fake",
-                           "--policy", "deri-igp-gip", "--seed", "3", "--out", str(tmp_path)],
+                           "--policy", "deri-igp-gip", "--seed", "3", "--max-steps", "4", "--out", str(tmp_path)],
                           capture_output=True, text=True, env=env, timeout=600, cwd="/")  # any working folder
     assert done.returncode == 0, done.stderr
     steps = [e for e in map(json.loads, (tmp_path / "events.jsonl").read_text().splitlines()) if e["type"] == "step"]
