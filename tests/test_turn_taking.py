@@ -3,6 +3,7 @@
 import dataclasses
 import math
 import multiprocessing
+import os
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
@@ -16,8 +17,6 @@ TIMEOUT = 2.0
 
 
 def _audit(args):
-    import os
-
     os.environ.setdefault("MUJOCO_GL", "egl")
     from sim_fakes.turn_audit import audit_episode
 
@@ -31,7 +30,8 @@ def _audit(args):
 @pytest.fixture(scope="module")
 def audits():
     jobs = [(seed, b) for b in ("cooperative", "erratic", "idle") for seed in range(SESSIONS)]
-    with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn")) as pool:
+    workers = min(8, max(2, os.cpu_count() or 2))  # two at least: on a 2-core machine it shares with the suite
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         return list(pool.map(_audit, jobs))
 
 
@@ -54,8 +54,6 @@ def test_robot_respects_the_human_partner(audits, behaviour):
 
 
 def test_a_key_press_is_activity(tmp_path):
-    import os
-
     read_end, write_end = os.pipe()
     with os.fdopen(read_end, "rb", buffering=0) as stream:
         signal = KeySignal(stream).start()

@@ -530,7 +530,11 @@ def plot_decision(decision: Decision, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     n = len(decision.agents)
-    fig, axes = plt.subplots(n, 3, figsize=(13, 4.2 * n), squeeze=False)
+    height = 4.2 * n
+    fig, axes = plt.subplots(n, 3, figsize=(13, height), squeeze=False)
+    # Fixed margins (room for the suptitle and each panel's title) instead of tight_layout, whose
+    # extra draw pass took 0.27 of 0.94 s per decision PNG, written at every step.
+    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01, top=1 - 0.62 / height, wspace=0.05, hspace=0.12)
     chosen = decision.candidates[decision.chosen]
     for row, a in zip(axes, decision.agents):
         mine = [c for c in decision.candidates if c.agent == a.agent]
@@ -546,12 +550,20 @@ def plot_decision(decision: Decision, path: Path) -> None:
         goal = a.maps.window.to_pixel(a.subgoal.point[None])[0]
         row[1].plot(box[1], box[0], "s", color="lime", markersize=7)
         row[1].plot(goal[1], goal[0], "*", color="white", markersize=12)
+        # One artist per colour and mark, not three per candidate: a third of the drawing time.
+        groups: dict[str, list[Candidate]] = {}
         for c in mine:
-            pull = a.maps.window.to_pixel(c.pull_base[None, :2])[0]
             colour = ("yellow" if c.proposed else "deepskyblue") if c.keeps_grasp else "grey"
-            row[1].plot([box[1], c.predicted_rc[1]], [box[0], c.predicted_rc[0]], "-", color=colour, lw=0.5)
-            row[1].plot(c.predicted_rc[1], c.predicted_rc[0], "o", color=colour, markersize=4)
-            row[1].plot(pull[1], pull[0], "+", color=colour, markersize=6)
+            groups.setdefault(colour, []).append(c)
+        for colour, group in groups.items():
+            predicted = np.array([c.predicted_rc for c in group], dtype=float)
+            pulls = a.maps.window.to_pixel(np.array([c.pull_base[:2] for c in group]))
+            segments = np.full((3 * len(group), 2), np.nan)  # box -> prediction, NaN between segments
+            segments[0::3] = box
+            segments[1::3] = predicted
+            row[1].plot(segments[:, 1], segments[:, 0], "-", color=colour, lw=0.5)
+            row[1].plot(predicted[:, 1], predicted[:, 0], "o", color=colour, markersize=4, linestyle="none")
+            row[1].plot(pulls[:, 1], pulls[:, 0], "+", color=colour, markersize=6, linestyle="none")
         if chosen.agent == a.agent:
             row[1].plot(chosen.predicted_rc[1], chosen.predicted_rc[0], "o", mfc="none", mec="red", markersize=12)
         row[1].set_xlim(-0.5, a.maps.srpm.shape[1] - 0.5)
@@ -571,6 +583,5 @@ def plot_decision(decision: Decision, path: Path) -> None:
     now = float(np.linalg.norm(decision.box_world - decision.target_world))
     fig.suptitle(f"{decision.method}: agent {chosen.agent} acts; box-target {now:.2f} m now, "
                  f"{chosen.score:.2f} m predicted; {len(decision.candidates)} candidates, {decision.dropped} dropped")
-    fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
