@@ -105,3 +105,29 @@ def test_motion_stops_with_capped_deceleration_when_the_watch_fires(fake_rig, se
     assert aborted
     # Braking from at most the speed cap at the capped deceleration takes at most v / a.
     assert end_t - calls[-1] <= settings.max_speed / settings.max_acceleration + 0.02
+
+
+def test_the_cheap_watch_views_leave_the_perception_cameras_as_they_were():
+    import mujoco
+
+    from sim_fakes.rig import MONITOR_QUALITY, monitor_renderer
+    from sim_fakes.scenario import draw_task_scenario
+    from sim_fakes.world import IMAGE_HEIGHT, IMAGE_WIDTH, SimWorld
+
+    world = SimWorld(draw_task_scenario("goal-reaching", 3, 2, 0), with_human=True)
+    quality = world.model.vis.quality
+    before = {name: getattr(quality, name) for name in MONITOR_QUALITY}
+    frames = []
+    for make_monitor in (False, True):
+        monitor = monitor_renderer(world.model) if make_monitor else None
+        camera = mujoco.Renderer(world.model, IMAGE_HEIGHT, IMAGE_WIDTH)
+        camera.update_scene(world.data, camera="cam0")
+        frames.append(camera.render().copy())
+        camera.close()
+        if monitor is not None:
+            monitor.update_scene(world.data, camera="cam0")
+            small = monitor.render()
+            monitor.close()
+    assert {name: getattr(quality, name) for name in MONITOR_QUALITY} == before != MONITOR_QUALITY
+    assert np.array_equal(frames[0], frames[1])  # what perception sees, bit for bit
+    assert small.shape[:2] == (120, 212) and small.std() > 5  # the watch view shows the scene
