@@ -28,7 +28,8 @@ MONITOR_WIDTH, MONITOR_HEIGHT = 212, 120  # quarter-size views for watching the 
 # Under software GL a frame's cost is mostly fixed, not per pixel: resolving the 4x multisampled
 # offscreen buffer (sized for the full camera) and tessellating the ropes' 55 capsules at 28 x 16.
 # Without multisampling and at 8 x 8 a monitor frame takes 17 instead of 65 ms (measured, Xeon 2.0 GHz),
-# and 0.8% of its pixels differ by over 30 levels (edges): a hand or a moved rope shows the same.
+# and 0.8% of its pixels differ by over 30 levels (edges). The turn-taking audit's verdicts over its
+# 60 sessions are the same with either view (benchmarks/turn_taking.py; a few sessions take another course).
 MONITOR_QUALITY = {"offsamples": 0, "numslices": 8, "numstacks": 8}
 
 # (world, agent index, guard) -> the agent's arm and gripper

@@ -33,9 +33,12 @@ def pytest_collection_modifyitems(config, items):
     """For `pytest -n N` (pytest-xdist, `make test`): the tests of a module that share a module-scoped
     fixture run in one worker, so the fixture (a fake run, a dataset, 60 audited sessions) is built
     once; and the turn-taking audit, the longest by far, goes first so the rest fill the other worker."""
+    def module(item) -> str:
+        return getattr(getattr(item, "module", None), "__name__", "")
+
     for item in items:
-        defs = getattr(item, "_fixtureinfo", None)
+        defs = getattr(item, "_fixtureinfo", None)  # pytest's own record of the fixtures a test uses
         shared = defs is not None and any(fd.scope == "module" for fds in defs.name2fixturedefs.values() for fd in fds)
         if shared:
-            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
-    items.sort(key=lambda item: item.module.__name__ != "test_turn_taking")  # a stable sort: the rest keep their order
+            item.add_marker(pytest.mark.xdist_group(module(item)))
+    items.sort(key=lambda item: module(item) != "test_turn_taking")  # a stable sort: the rest keep their order
