@@ -208,7 +208,7 @@ from app.cli_session import session_app  # noqa: E402
 from app.cli_eval import eval_command  # noqa: E402
 from app.cli_maps import maps  # noqa: E402
 from app.cli_perception import perception_eval  # noqa: E402
-from app.cli_train import train  # noqa: E402 - torch loads only inside the command
+from app.cli_train import export_onnx, train  # noqa: E402 - torch loads only inside the commands
 from app.cli_datagen import datagen_app  # noqa: E402
 from app.cli_calibrate import calibrate  # noqa: E402
 
@@ -219,6 +219,7 @@ app.command("eval")(eval_command)
 app.command("maps")(maps)
 app.command("perception-eval")(perception_eval)
 app.command("train")(train)
+app.command("export-onnx")(export_onnx)
 app.add_typer(datagen_app, name="datagen")
 app.command("calibrate")(calibrate)
 

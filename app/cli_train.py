@@ -28,7 +28,7 @@ def train(
     net: NetChoice = typer.Argument(..., help="Which network to train: gpn, ppn, dpn or all (in that order)."),
     data: Path = typer.Option(..., "--data", help="Dataset folder written by `deri datagen`."),
     preset: str = typer.Option("cpu", "--preset", help="Network size: cpu (trains on this machine) or paper."),
-    out: Path = typer.Option(Path("models/cpu"), "--out", help="Folder for <net>.pt, report.json, curves.png."),
+    out: Path = typer.Option(Path("models/cpu"), "--out", help="Folder for <net>.pt and .onnx, report.json, curves.png."),
     epochs: int | None = typer.Option(None, "--epochs", min=1, help="Most epochs (default: the preset's)."),
     batch_size: int | None = typer.Option(None, "--batch-size", min=1, help="Batch size per process."),
     lr: float | None = typer.Option(None, "--lr", min=0.0, help="AdamW learning rate (default: the preset's)."),
@@ -50,7 +50,20 @@ def train(
     report = run_training(nets, data, preset, out, opts, console)
     if report is not None:  # rank 0
         console.print(results_table(report))
-        console.print(f"checkpoints, report.json and curves.png in {out}", highlight=False)
+        console.print(f"checkpoints (.pt, and .onnx for decisions on the CPU), report.json and curves.png in {out}",
+                      highlight=False)
+
+
+def export_onnx(
+    models: Path = typer.Option(Path("models/cpu"), "--models", help="Folder with gpn.pt, ppn.pt and dpn.pt."),
+) -> None:
+    """Write gpn.onnx, ppn.onnx and dpn.onnx beside the checkpoints, as `deri train` does at its end: the
+    learned policy runs them in onnxruntime on the CPU, 2-4x faster than torch at these sizes."""
+    from app.policy.checkpoints import export_onnx_models
+
+    with console.status(f"exporting the nets in {models}"):
+        written = export_onnx_models(models)
+    console.print("wrote " + ", ".join(str(p) for p in written), highlight=False)
 
 
 def results_table(report: dict) -> Table:

@@ -5,8 +5,10 @@ frames (observe(): perceive + the full-resolution labels), then the policy (subg
 agents, PPN for both, m = 10 samples each and 22 DPN evaluations in one batch, selection). Rendering
 the fake cameras is not part of it: the frames are read once and replayed. Weights do not change the
 cost, so without shipped models (models/cpu) randomly initialised cpu-preset ones are used.
+The nets run where the policy runs them: onnxruntime where the models have their .onnx files, else
+torch; `--torch` makes them all run in torch, for comparison.
 Wall and CPU time are both reported: on a shared machine the wall time measures the neighbours too.
-Run: `.venv/bin/python benchmarks/decision_speed.py [--repeats N] [--models DIR] [--method NAME]`.
+Run: `.venv/bin/python benchmarks/decision_speed.py [--repeats N] [--models DIR] [--method NAME] [--torch]`.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from rich.table import Table  # noqa: E402
 from app.episode import observe  # noqa: E402
 from app.igp import retreat  # noqa: E402
 from app.perception.segmentation import ColourThresholds  # noqa: E402
-from app.policy.checkpoints import save_untrained_models  # noqa: E402
+from app.policy.checkpoints import load_models, save_untrained_models  # noqa: E402
 from app.policy.deri_igp import make_policy  # noqa: E402
 from app.rig import RigRequest, open_episode  # noqa: E402
 from app.settings import Settings  # noqa: E402
@@ -99,6 +101,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--models", type=Path, default=Path("models/cpu"))
     parser.add_argument("--method", default="deri-igp-gip")
+    parser.add_argument("--torch", action="store_true", help="run every net in torch, not onnxruntime")
     args = parser.parse_args()
     settings = Settings()
     console = Console(width=150)
@@ -113,16 +116,20 @@ def main() -> None:
             for agent in rig.agents:
                 agent.camera = FrameReplay(agent.camera.read())
             table = Table(title=f"one {args.method} decision, two agents, 22 DPN candidates (ms)")
-            for column in ("torch threads", "median total", "p90 total", "CPU time", "perception", "policy", "GPN",
+            for column in ("threads", "nets run in", "median total", "p90 total", "CPU time", "perception", "policy", "GPN",
                            "PPN", "DPN", "maps, subgoal, sampling, selection"):
                 table.add_column(column, justify="right")
             default_threads = torch.get_num_threads()
             for threads in sorted({default_threads, 1}, reverse=True):
                 policy = make_policy(args.method, settings, models)  # sets one thread: override it here
                 torch.set_num_threads(threads)
+                policy.models = load_models(models, threads=threads)
+                if args.torch:
+                    policy.models.onnx.clear()
+                runtimes = ", ".join(sorted({policy.models.runtime(net) for net in ("gpn", "ppn", "dpn")}))
                 t = measure(rig, settings, policy, args.repeats)
                 med = {k: statistics.median(v) for k, v in t.items()}
-                table.add_row(str(threads), f"{med['total']:.1f}", f"{np.percentile(t['total'], 90):.1f}",
+                table.add_row(str(threads), runtimes, f"{med['total']:.1f}", f"{np.percentile(t['total'], 90):.1f}",
                               *(f"{med[k]:.1f}" for k in ("cpu", "perception", "policy", "gpn", "ppn", "dpn", "rest")))
                 console.print(f"decision_ms_median threads={threads}: {med['total']:.1f} wall, {med['cpu']:.1f} CPU")
             torch.set_num_threads(default_threads)

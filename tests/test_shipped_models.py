@@ -16,6 +16,8 @@ def test_the_shipped_checkpoints_load_with_their_preset_and_report():
     report = json.loads((DEFAULT_MODELS / "report.json").read_text())
     assert set(report["nets"]) == {"gpn", "ppn", "dpn"}
     assert report["dataset"]["instances"]["train"] > 1000
+    # their ONNX files were made from these very checkpoints: decisions run in onnxruntime
+    assert {models.runtime(net) for net in ("gpn", "ppn", "dpn")} == {"onnxruntime"}
 
 
 def test_a_fake_run_with_the_learned_policy_weighs_eleven_candidates_per_agent(tmp_path):

@@ -21,8 +21,9 @@ from rich.console import Console
 from app.errors import UserError
 from app.perception.maps import MapConfig, SRPMWindow
 from app.policy import encoding
-from app.policy.checkpoints import load_checkpoint, load_models
+from app.policy.checkpoints import checkpoint_path, load_checkpoint, load_models, save_checkpoint
 from app.policy.dataset import open_dataset
+from app.policy.presets import PRESETS
 from app.policy.training import TrainOptions, run_training
 
 W = 64
@@ -175,6 +176,55 @@ def test_loaded_models_evaluate_a_whole_decision_batch(trained):
         load_models(out, map_config=MapConfig(size=32))
 
 
+def decision_batches(config: MapConfig) -> dict[str, torch.Tensor]:
+    shard = synthetic_shard(22, np.random.default_rng(11))
+    rpm, srpm, windows = encoding.hindsight_goal_maps(shard["box_before"], shard["box_after"], config)
+    return {"gpn": encoding.gpn_input(shard["depth"][:2], shard["labels"][:2], shard["reach"][:2], rpm[:2]),
+            "ppn": encoding.ppn_input(shard["depth"][:2], shard["labels"][:2], shard["grasp_pixel"][:2], srpm[:2]),
+            "dpn": encoding.dpn_input(shard["depth"], shard["labels"], shard["grasp_pixel"], shard["pull_base"], windows)}
+
+
+def test_training_writes_onnx_files_that_decide_as_the_checkpoints_do(trained):
+    out, report = trained
+    models = load_models(out)
+    assert {net: models.runtime(net) for net in ("gpn", "ppn", "dpn")} == dict.fromkeys(("gpn", "ppn", "dpn"),
+                                                                                          "onnxruntime")
+    assert all(report["nets"][net]["onnx"] == f"{net}.onnx" for net in ("gpn", "ppn", "dpn"))
+    batches = decision_batches(models.map_config)
+    for net, batch in batches.items():
+        # the checkpoint's own net, BatchNorm and all, as it trained
+        original = load_checkpoint(out / f"{net}.pt", net)[0]
+        with torch.no_grad():
+            expected = original(batch).numpy()
+        np.testing.assert_allclose(models.onnx[net](batch.numpy()), expected, atol=1e-4)
+        # the torch path (BatchNorm folded, channels last) where there is no ONNX file
+        del models.onnx[net]
+        np.testing.assert_allclose(models._run(net, batch).numpy(), expected, atol=1e-4)
+
+
+def test_an_onnx_file_of_other_weights_is_not_used_and_a_damaged_one_is_named(trained, tmp_path):
+    out, _ = trained
+    for net in ("gpn", "ppn", "dpn"):
+        for suffix in (".pt", ".onnx"):
+            (tmp_path / f"{net}{suffix}").write_bytes((out / f"{net}{suffix}").read_bytes())
+    model, meta = load_checkpoint(tmp_path / "ppn.pt", "ppn")  # retrained, say: the .onnx is of the old weights
+    with torch.no_grad():
+        model.head[-1].bias += 0.5
+    save_checkpoint(checkpoint_path(tmp_path, "ppn"), "ppn", model, PRESETS[meta["preset"]], MapConfig(size=W),
+                    meta["dataset"], meta["metrics"], meta["epoch"])
+    models = load_models(tmp_path)
+    assert models.runtime("ppn") == "torch (cpu)" and models.runtime("gpn") == "onnxruntime"
+    batch = decision_batches(models.map_config)["ppn"]
+    with torch.no_grad():
+        np.testing.assert_allclose(models.pull_points(batch), model(batch).numpy(), atol=1e-4)
+    (tmp_path / "dpn.onnx").write_bytes(b"not an onnx file")
+    with pytest.raises(UserError, match=r"dpn\.onnx: not a readable ONNX file.*deri export-onnx --models"):
+        load_models(tmp_path)
+    result = deri("export-onnx", "--models", str(tmp_path))  # the remedy it names
+    assert result.returncode == 0, result.stderr
+    assert {load_models(tmp_path).runtime(net) for net in ("gpn", "ppn", "dpn")} == {"onnxruntime"}
+
+
 def test_dpn_input_draws_the_grasp_and_the_pull_in_the_window():
     config = MapConfig(size=W)
     window = SRPMWindow(np.array([1.5, 0.0]), config)
@@ -196,7 +246,7 @@ def test_two_gloo_processes_train_one_checkpoint(dataset, tmp_path):
                              "--data", str(dataset), "--out", str(out), "--epochs", "1", "--max-instances", "120",
                              "--device", "cpu"], capture_output=True, text=True, timeout=300, env=env)
     assert result.returncode == 0, result.stderr[-3000:]
-    assert sorted(p.name for p in out.iterdir()) == ["curves.png", "gpn.pt", "report.json"]
+    assert sorted(p.name for p in out.iterdir()) == ["curves.png", "gpn.onnx", "gpn.pt", "report.json"]
     report = json.loads((out / "report.json").read_text())
     assert report["nets"]["gpn"]["processes"] == 2
     assert result.stdout.count("preset cpu") == 1  # one results table: only rank 0 prints

@@ -126,13 +126,37 @@ def make_maps(frame: Frame, labels_full: np.ndarray, calibration: AgentCalibrati
 
 def shrink_depth(depth_m: np.ndarray, size: int) -> np.ndarray:
     """Mean of the valid depth in each cell; 0 for cells without any."""
-    valid = (depth_m > 0).astype(np.float32)
-    if not valid.any():
+    valid = cv2.compare(depth_m, 0.0, cv2.CMP_GT)
+    if cv2.countNonZero(valid) == 0:
         raise NoDepthData("the depth frame has no valid pixel: is the camera covered, blinded or unplugged?")
-    total = cv2.resize(np.where(valid > 0, depth_m, 0).astype(np.float32), (size, size), interpolation=cv2.INTER_AREA)
-    count = cv2.resize(valid, (size, size), interpolation=cv2.INTER_AREA)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(count > 1e-6, total / count, 0.0).astype(np.float32)
+    # THRESH_TOZERO keeps depth > 0 and makes holes, negative and NaN readings 0
+    total = cell_sums(cv2.threshold(depth_m.astype(np.float32, copy=False), 0.0, 0.0, cv2.THRESH_TOZERO)[1], size)
+    count = cell_sums(valid // 255, size)
+    cell_area = depth_m.shape[0] * depth_m.shape[1] / size**2
+    with np.errstate(divide="ignore", invalid="ignore"):  # 1e-6 of a cell: rounding, not a pixel
+        return np.where(count > 1e-6 * cell_area, total / count, 0.0).astype(np.float32)
+
+
+def cell_sums(image: np.ndarray, size: int) -> np.ndarray:
+    """(size, size) float64 sums of a one-channel image over a size x size grid of equal cells, pixels
+    that a cell boundary cuts counted by the fraction inside: what cv2.resize's INTER_AREA averages,
+    times the cell's area. Read off the image's integral at the cells' corners, where it is bilinear
+    between pixel corners: at 848 x 480, 0.5 ms a mask here against INTER_AREA's 1.7 ms, which weighs
+    every pixel of every cell."""
+    h, w = image.shape
+    integral = cv2.integral(image, sdepth=cv2.CV_32S if image.dtype == np.uint8 else cv2.CV_64F).ravel()
+
+    def corners(n: int) -> tuple[np.ndarray, np.ndarray]:
+        at = np.arange(size + 1) * (n / size)
+        index = np.minimum(at.astype(int), n - 1)
+        return index, at - index
+
+    (r, fr), (c, fc) = corners(h), corners(w)
+    at = r[:, None] * (w + 1) + c[None, :]
+    i00, i01, i10, i11 = (np.take(integral, at + offset) for offset in (0, 1, w + 1, w + 2))
+    top = i00 + (i01 - i00) * fc
+    corner = top + (i10 + (i11 - i10) * fc - top) * fr[:, None]
+    return corner[1:, 1:] - corner[:-1, 1:] - corner[1:, :-1] + corner[:-1, :-1]
 
 
 def own_rope_only(labels: np.ndarray, reach: np.ndarray, bridge: int = 2, barrier: int = 2) -> np.ndarray:
@@ -163,8 +187,9 @@ def own_rope_only(labels: np.ndarray, reach: np.ndarray, bridge: int = 2, barrie
 def shrink_labels(labels_full: np.ndarray, size: int) -> np.ndarray:
     out = np.full((size, size), OTHER, dtype=np.uint8)
     decided = np.zeros((size, size), dtype=bool)
+    cell_area = labels_full.shape[0] * labels_full.shape[1] / size**2
     for label, cover in LABEL_COVER:
-        fraction = cv2.resize((labels_full == label).astype(np.float32), (size, size), interpolation=cv2.INTER_AREA)
+        fraction = cell_sums((labels_full == label).view(np.uint8), size) / cell_area
         take = (fraction >= cover) & ~decided
         out[take] = label
         decided |= take

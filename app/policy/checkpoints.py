@@ -19,7 +19,8 @@ from torch import nn
 
 from app.errors import UserError
 from app.perception.maps import MapConfig
-from app.policy.models import INPUT_CHANNELS, NET_NAMES, build_net
+from app.policy.models import INPUT_CHANNELS, NET_NAMES, build_net, for_inference
+from app.policy.onnx_nets import OnnxNet, export_onnx, load_onnx
 from app.policy.presets import PRESETS, Preset
 
 CHECKPOINT_FORMAT = 1
@@ -107,7 +108,9 @@ def load_checkpoint(path: Path, net: str, preset: str | None = None) -> tuple[nn
 
 @dataclass
 class IGPModels:
-    """GPN, PPN and DPN of one preset, in eval mode; each call evaluates a whole batch without grads."""
+    """GPN, PPN and DPN of one preset, ready for decisions; each call evaluates a whole batch without
+    grads. On the CPU a net runs in onnxruntime where its checkpoint has an ONNX file made from it
+    (app/policy/onnx_nets.py), else in torch (models.for_inference)."""
 
     preset: Preset
     map_config: MapConfig
@@ -116,14 +119,21 @@ class IGPModels:
     dpn: nn.Module
     device: torch.device = field(default_factory=lambda: torch.device("cpu"))
     metadata: dict = field(default_factory=dict)  # per net: the checkpoint's metadata
+    onnx: dict[str, OnnxNet] = field(default_factory=dict)  # the nets that run in onnxruntime
+
+    def runtime(self, net: str) -> str:
+        return "onnxruntime" if net in self.onnx else f"torch ({self.device.type})"
 
     def _run(self, net: str, batch: torch.Tensor | np.ndarray) -> torch.Tensor:
         x = torch.as_tensor(batch, dtype=torch.float32)
         w = self.map_config.size
         if x.ndim != 4 or x.shape[1] != INPUT_CHANNELS[net] or x.shape[2:] != (w, w):
             raise ValueError(f"{net} expects (B, {INPUT_CHANNELS[net]}, {w}, {w}) inputs, got {tuple(x.shape)}")
-        with torch.no_grad():
-            return getattr(self, net)(x.to(self.device)).float().cpu()
+        if net in self.onnx:
+            return torch.from_numpy(self.onnx[net](x.numpy()))
+        with torch.no_grad():  # the nets are channels-last (models.for_inference): so are their inputs
+            x = x.to(self.device).contiguous(memory_format=torch.channels_last)
+            return getattr(self, net)(x).float().cpu()
 
     def grasp_probabilities(self, gpn_batch: torch.Tensor | np.ndarray) -> np.ndarray:
         """(B, w, w) probability of each camera-map pixel being the grasp point."""
@@ -139,9 +149,10 @@ class IGPModels:
 
 
 def load_models(folder: Path, preset: str | None = None, map_config: MapConfig | None = None,
-                device: str | torch.device = "cpu") -> IGPModels:
+                device: str | torch.device = "cpu", threads: int | None = None) -> IGPModels:
     """gpn.pt, ppn.pt and dpn.pt from `folder`, checked against each other and, if given, the preset
-    and the map configuration the caller builds its inputs with."""
+    and the map configuration the caller builds its inputs with. On the CPU, onnxruntime runs its nets
+    on `threads` threads (default: torch's setting, which the nets that torch runs use)."""
     folder = Path(folder)
     nets, metas = {}, {}
     for net in NET_NAMES:
@@ -160,5 +171,19 @@ def load_models(folder: Path, preset: str | None = None, map_config: MapConfig |
                         f"{map_config.size} with {map_config.srpm_window_m} m; retrain with "
                         f"`{train_command('all', folder, first['preset'])}` on data of these maps")
     device = torch.device(device)
-    return IGPModels(PRESETS[first["preset"]], stored, *(nets[n].to(device) for n in NET_NAMES), device=device,
-                     metadata=metas)
+    onnx = {}
+    if device.type == "cpu":
+        threads = threads or torch.get_num_threads()
+        onnx = {net: s for net in NET_NAMES if (s := load_onnx(checkpoint_path(folder, net), threads)) is not None}
+    return IGPModels(PRESETS[first["preset"]], stored, *(for_inference(nets[n].to(device)) for n in NET_NAMES), device=device,
+                     metadata=metas, onnx=onnx)
+
+
+def export_onnx_models(folder: Path) -> list[Path]:
+    """NET.onnx beside each of the folder's checkpoints (what `deri train` writes at its end)."""
+    written = []
+    for net in NET_NAMES:
+        path = checkpoint_path(folder, net)
+        model, meta = load_checkpoint(path, net)
+        written.append(export_onnx(model, net, path, meta["map_config"]["size"]))
+    return written

@@ -12,6 +12,7 @@ import math
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from app.policy.presets import Preset
 
@@ -139,3 +140,33 @@ def build_net(name: str, preset: Preset) -> nn.Module:
     if name == "ppn":
         return PullPointNet(INPUT_CHANNELS["ppn"], preset)
     return DeepLabV3Plus(INPUT_CHANNELS[name], preset)
+
+
+def for_inference(net: nn.Module) -> nn.Module:
+    """The net for torch to decide with: BatchNorm folded (fold_batchnorm) and the weights in
+    channels-last order, which made one two-agent decision's GPN, PPN and DPN batches about 20% faster
+    on one CPU thread (benchmarks/decision_speed.py --torch)."""
+    return fold_batchnorm(net).to(memory_format=torch.channels_last)
+
+
+def fold_batchnorm(net: nn.Module) -> nn.Module:
+    """The net in eval mode with each BatchNorm folded into the convolution before it: the same function
+    up to float rounding (about 1e-5 on the logits) with a third fewer operators. It fixes the BatchNorm
+    statistics, so it is for decisions and export only, never for a net that trains on."""
+    net.eval()
+    _fold_batchnorm(net)
+    return net
+
+
+def _fold_batchnorm(module: nn.Module) -> None:
+    for child in module.children():
+        _fold_batchnorm(child)
+    if isinstance(module, nn.Sequential):
+        for i in range(len(module) - 1):
+            if isinstance(module[i], nn.Conv2d) and isinstance(module[i + 1], nn.BatchNorm2d):
+                module[i], module[i + 1] = fuse_conv_bn_eval(module[i], module[i + 1]), nn.Identity()
+    if isinstance(module, BasicBlock):
+        for conv, bn in (("conv1", "bn1"), ("conv2", "bn2")):
+            if isinstance(getattr(module, bn), nn.BatchNorm2d):
+                setattr(module, conv, fuse_conv_bn_eval(getattr(module, conv), getattr(module, bn)))
+                setattr(module, bn, nn.Identity())

@@ -35,6 +35,7 @@ from app.errors import UserError  # noqa: E402
 from app.policy.checkpoints import checkpoint_path, save_checkpoint, software_version  # noqa: E402
 from app.policy.dataset import SPLITS, BatchCollate, DatasetInfo, SplitData, open_dataset  # noqa: E402
 from app.policy.models import NET_NAMES, build_net  # noqa: E402
+from app.policy.onnx_nets import export_onnx, onnx_path  # noqa: E402
 from app.policy.presets import Preset, get_preset  # noqa: E402
 
 # The loss each net is judged by, and its unit (PPN's MSE is over the three coordinates, in m^2).
@@ -220,11 +221,13 @@ def train_net(net: str, splits: dict[str, SplitData], info: DatasetInfo, preset:
     if ctx.is_main:
         save_checkpoint(checkpoint_path(out, net), net, model, preset, info.map_config, dataset_meta, metrics,
                         best["epoch"])
+        export_onnx(model, net, checkpoint_path(out, net), info.map_config.size)  # what decisions run on the CPU
     return {"loss": key, "metrics": metrics, "best_epoch": best["epoch"], "epochs_run": len(curve["train"]),
             "curve": curve, "train_seconds": round(seconds, 1),
             "samples_per_second": round(samples_seen / seconds, 1),
             "instances": {name: len(splits[name]) for name in SPLITS}, "batch_size_per_process": batch,
-            "processes": ctx.world_size, "checkpoint": checkpoint_path(out, net).name}
+            "processes": ctx.world_size, "checkpoint": checkpoint_path(out, net).name,
+            "onnx": onnx_path(checkpoint_path(out, net)).name}
 
 
 def plot_curves(nets: dict[str, dict], path: Path) -> None:
