@@ -74,16 +74,22 @@ class Workspace:
                 break
         return q
 
+    def admits(self, points: np.ndarray) -> np.ndarray:
+        """Per row of `points` (N x 3), whether violation() would pass it: the same tests, all at once."""
+        p = np.atleast_2d(np.asarray(points, dtype=float))
+        inside = np.all((np.array(self.box_min) - 1e-9 <= p) & (p <= np.array(self.box_max) + 1e-9), axis=1)
+        d = p - np.array(self.centre)
+        in_reach = np.sqrt(np.einsum("ij,ij->i", d, d)) <= self.reach + 1e-9
+        return inside & in_reach & (np.hypot(p[:, 0], p[:, 1]) >= self.min_radius - 1e-9)
+
     def clip_segment(self, a: np.ndarray, b: np.ndarray, samples: int = 100) -> np.ndarray:
-        """The furthest point towards b that a straight move from a (admissible) can reach."""
+        """The furthest point towards b that a straight move from a (admissible) can reach: the last of
+        `samples` evenly spaced points before the first the workspace does not admit."""
         a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-        last = a
-        for t in np.linspace(0.0, 1.0, samples + 1)[1:]:
-            p = a + t * (b - a)
-            if not self.contains(p):
-                break
-            last = p
-        return last
+        points = a + np.linspace(0.0, 1.0, samples + 1)[1:, None] * (b - a)
+        refused = np.flatnonzero(~self.admits(points))
+        reached = len(points) if len(refused) == 0 else refused[0]
+        return points[reached - 1] if reached > 0 else a
 
     def shrunk(self, margin: float) -> "Workspace":
         """The same workspace with the reach reduced by a safety margin."""
