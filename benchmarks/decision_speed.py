@@ -32,7 +32,8 @@ from app.episode import observe  # noqa: E402
 from app.igp import retreat  # noqa: E402
 from app.perception.segmentation import ColourThresholds  # noqa: E402
 from app.policy.checkpoints import load_models, save_untrained_models  # noqa: E402
-from app.policy.deri_igp import make_policy  # noqa: E402
+from app.policy.deri_igp import DECISION_THREADS, make_policy  # noqa: E402
+from app.policy.threads import cpu_threads  # noqa: E402
 from app.rig import RigRequest, open_episode  # noqa: E402
 from app.settings import Settings  # noqa: E402
 
@@ -120,12 +121,13 @@ def main() -> None:
                            "PPN", "DPN", "maps, subgoal, sampling, selection"):
                 table.add_column(column, justify="right")
             default_threads = torch.get_num_threads()
-            for threads in sorted({default_threads, 1}, reverse=True):
-                policy = make_policy(args.method, settings, models)  # sets one thread: override it here
-                torch.set_num_threads(threads)
-                policy.models = load_models(models, threads=threads)
-                if args.torch:
+            for threads in sorted({min(cpu_threads(), DECISION_THREADS), 1}, reverse=True):
+                policy = make_policy(args.method, settings, models)
+                if args.torch:  # make_policy gives torch one thread: here it gets the row's
+                    torch.set_num_threads(threads)
                     policy.models.onnx.clear()
+                else:
+                    policy.models = load_models(models, threads=threads)
                 runtimes = ", ".join(sorted({policy.models.runtime(net) for net in ("gpn", "ppn", "dpn")}))
                 t = measure(rig, settings, policy, args.repeats)
                 med = {k: statistics.median(v) for k, v in t.items()}
@@ -139,8 +141,8 @@ def main() -> None:
             rig.close()
     console.print(table)
     console.print(f"goal: <= 150 ms median; {os.cpu_count()} CPUs ({cpu_model()}), load average "
-                  f"{os.getloadavg()[0]:.1f}. Other "
-                  "work on the machine slows the wall times; with one torch thread the CPU time is about what a "
+                  f"{os.getloadavg()[0]:.1f}. The first row's threads are what `deri run` decides with here. Other "
+                  "work on the machine slows the wall times; with one thread the CPU time is about what a "
                   "decision takes on an otherwise idle machine")
 
 

@@ -28,7 +28,7 @@ from app.policy import encoding
 from app.policy.checkpoints import IGPModels
 from app.policy.models import NET_NAMES, build_net
 from app.policy.presets import get_preset
-from app.policy.training import training_threads
+from app.policy.threads import cpu_threads
 
 
 def fake_batch(n: int, w: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -80,7 +80,7 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=None, help="for the estimate; default: the preset's")
     args = parser.parse_args()
     preset = get_preset(args.preset)
-    threads = args.threads or training_threads(1)
+    threads = args.threads or cpu_threads(1)
     torch.set_num_threads(threads)
     device = torch.device(args.device)
     batch = args.batch_size or preset.batch_size

@@ -85,6 +85,9 @@ from app.workspace import Workspace
 
 MIN_PULL_M = 0.05  # a shorter pull hardly moves the rope: not worth a DPN evaluation
 REDRAWS = 20  # tries for a sample whose pull is too short after projection
+# onnxruntime threads of a decision at most: two were measured (this project's machines have two
+# cores); more than four would mostly wait on each other over batches this small (not measured).
+DECISION_THREADS = 4
 REGION_PEAK_FRACTION = 0.5  # the masked peak must be this share of the unmasked one to count as in-region
 REGRASP_INSET_M = 0.10  # the rope must cross the grasp band this far inside its outer edge: it does not
 # lie exactly straight after release, and a rope at the edge is often just out of reach
@@ -506,18 +509,25 @@ def peak_positions(maps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def make_policy(name: str, settings: Settings, models_dir: Path, seed: int | None = 0) -> DeRiIGP:
     """A learned method by name (app/policy/registry.py builds them lazily through this), for a process
-    that runs episodes. Its networks run on one torch thread: on this project's 2-core machine, shared
-    with the simulation and other workers, two threads made a decision over ten times slower
-    (benchmarks/decision_speed.py: 3.2 s against 0.26 s median wall time at a load average of 11)."""
+    that runs episodes.
+
+    Torch runs on one thread: on this project's 2-core machine, shared with the simulation and other
+    workers, two made a decision over ten times slower (3.2 s against 0.26 s median at a load average
+    of 11), as its threads spin waiting for each other. onnxruntime, which runs the nets where their
+    .onnx files are, is set not to spin (app/policy/onnx_nets.py) and takes the cores that are free
+    (threads.cpu_threads: one per `deri eval` worker), at most DECISION_THREADS. On the idle 2-core
+    machine two threads took a decision from 150 to 123 ms median (benchmarks/decision_speed.py)."""
     import torch
 
     from app.policy.checkpoints import load_models  # torch loads only when a learned method is used
+    from app.policy.threads import cpu_threads
 
     options = METHOD_OPTIONS.get(name)
     if options is None:
         raise UserError(f"unknown learned method {name!r}; valid: {', '.join(METHOD_OPTIONS)}")
     torch.set_num_threads(1)
-    return DeRiIGP(load_models(Path(models_dir)), settings, replace(options, seed=seed), name)
+    models = load_models(Path(models_dir), threads=min(cpu_threads(), DECISION_THREADS))
+    return DeRiIGP(models, settings, replace(options, seed=seed), name)
 
 
 def plot_decision(decision: Decision, path: Path) -> None:

@@ -37,6 +37,7 @@ from app.policy.dataset import SPLITS, BatchCollate, DatasetInfo, SplitData, ope
 from app.policy.models import NET_NAMES, build_net  # noqa: E402
 from app.policy.onnx_nets import export_onnx, onnx_path  # noqa: E402
 from app.policy.presets import Preset, get_preset  # noqa: E402
+from app.policy.threads import cpu_threads  # noqa: E402
 
 # The loss each net is judged by, and its unit (PPN's MSE is over the three coordinates, in m^2).
 LOSS_NAME = {"gpn": "bce", "ppn": "mse_m2", "dpn": "bce"}
@@ -86,25 +87,10 @@ def start_distributed(device: str) -> Distributed:
     dev = torch.device(f"cuda:{local_rank}" if use_cuda else "cpu")
     if use_cuda:
         torch.cuda.set_device(dev)
-    torch.set_num_threads(training_threads(local_world))
+    torch.set_num_threads(cpu_threads(local_world))
     if world > 1 and not dist.is_initialized():
         dist.init_process_group(backend="nccl" if use_cuda else "gloo")
     return Distributed(rank, world, local_rank, dev)
-
-
-def training_threads(processes_here: int) -> int:
-    """OMP_NUM_THREADS if the user set it; else this machine's cores shared among its processes, or one
-    thread when other work already keeps every core busy.
-
-    Oversubscribed cores are far worse than idle ones: measured here on a 2-core machine at a load
-    average of 8.6, a GPN step took 34 ms per sample on 2 threads and 6.4 ms on 1, as each thread
-    waits for the other to be scheduled (benchmarks/training_speed.py --threads 1 / 2)."""
-    if os.environ.get("OMP_NUM_THREADS", "").isdigit() and int(os.environ["OMP_NUM_THREADS"]) > 0:
-        return int(os.environ["OMP_NUM_THREADS"])
-    cores = len(os.sched_getaffinity(0))
-    if os.getloadavg()[0] >= cores:
-        return 1
-    return max(1, cores // max(1, processes_here))
 
 
 def stop_distributed() -> None:
