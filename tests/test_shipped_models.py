@@ -5,8 +5,12 @@ import os
 import subprocess
 import sys
 
+import torch
+
 from app.policy.checkpoints import load_models
+from app.policy.deri_igp import make_policy
 from app.policy.registry import DEFAULT_MODELS
+from app.settings import Settings
 
 
 def test_the_shipped_checkpoints_load_with_their_preset_and_report():
@@ -57,3 +61,15 @@ def test_a_run_ends_without_a_pull_predicted_only_to_do_harm(tmp_path):
     box, target = declined["decision"]["box_world"], events[-3]["target"]
     now = ((box[0] - target[0]) ** 2 + (box[1] - target[1]) ** 2) ** 0.5
     assert declined["decision"]["chosen"]["score"] > now  # even its best pull was predicted to do harm
+
+
+def test_the_learned_policy_gives_onnxruntime_the_threads_it_may_use_and_torch_one(monkeypatch):
+    before = torch.get_num_threads()
+    try:
+        for allowed, expected in (("1", 1), ("3", 3), ("16", 4)):  # deri eval's workers set 1; at most 4
+            monkeypatch.setenv("OMP_NUM_THREADS", allowed)
+            models = make_policy("deri-igp-gip", Settings(), DEFAULT_MODELS).models
+            assert torch.get_num_threads() == 1
+            assert {s.session.get_session_options().intra_op_num_threads for s in models.onnx.values()} == {expected}
+    finally:
+        torch.set_num_threads(before)

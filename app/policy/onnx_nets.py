@@ -42,6 +42,8 @@ def file_sha256(path: Path) -> str:
 def export_onnx(model: nn.Module, net: str, checkpoint: Path, map_size: int) -> Path:
     """Writes NET.onnx beside `checkpoint` (the file `model`'s weights were just saved to), with a
     dynamic batch size, and checks that onnxruntime gives what torch gives."""
+    import onnx  # only here: deciding needs onnxruntime alone
+
     model = copy.deepcopy(model).cpu().eval()
     example = torch.rand(3, INPUT_CHANNELS[net], map_size, map_size, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
@@ -52,10 +54,11 @@ def export_onnx(model: nn.Module, net: str, checkpoint: Path, map_size: int) -> 
         program = torch.onnx.export(fold_batchnorm(model), (example,), dynamo=True, optimize=False,
                                     input_names=["x"], output_names=["y"], verbose=False,
                                     dynamic_shapes={"x": {0: torch.export.Dim("batch", min=1)}})
-    program.model.metadata_props[CHECKPOINT_SHA256] = file_sha256(checkpoint)
+    proto = program.model_proto
+    proto.metadata_props.add(key=CHECKPOINT_SHA256, value=file_sha256(checkpoint))
     path = onnx_path(checkpoint)
     tmp = path.with_suffix(".onnx.tmp")
-    program.save(tmp, external_data=False)
+    onnx.save(proto, tmp)  # weights inside: 6 MB, far below protobuf's 2 GB limit
     os.replace(tmp, path)  # a reader never sees half a file
     got = OnnxNet(path, threads=1)(example.numpy())
     error = float(np.max(np.abs(got - expected)))
