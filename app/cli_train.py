@@ -57,13 +57,16 @@ def train(
 def export_onnx(
     models: Path = typer.Option(Path("models/cpu"), "--models", help="Folder with gpn.pt, ppn.pt and dpn.pt."),
 ) -> None:
-    """Write gpn.onnx, ppn.onnx and dpn.onnx beside the checkpoints, as `deri train` does at its end: the
-    learned policy runs them in onnxruntime on the CPU, 2-4x faster than torch at these sizes."""
+    """Write gpn.onnx, ppn.onnx and dpn.onnx beside the checkpoints, as `deri train` does at its end, where
+    they are missing, damaged or of other weights: the learned policy runs them in onnxruntime on the
+    CPU, 2-4x faster than torch at these sizes."""
     from app.policy.checkpoints import export_onnx_models
 
     with console.status(f"exporting the nets in {models}"):
-        written = export_onnx_models(models)
-    console.print("wrote " + ", ".join(str(p) for p in written), highlight=False)
+        written, current = export_onnx_models(models)
+    for label, paths in (("wrote", written), ("already made from these checkpoints:", current)):
+        if paths:
+            console.print(f"{label} " + ", ".join(str(p) for p in paths), highlight=False, soft_wrap=True)
 
 
 def results_table(report: dict) -> Table:

@@ -220,8 +220,12 @@ def test_an_onnx_file_of_other_weights_is_not_used_and_a_damaged_one_is_named(tr
     (tmp_path / "dpn.onnx").write_bytes(b"not an onnx file")
     with pytest.raises(UserError, match=r"dpn\.onnx: not a readable ONNX file.*deri export-onnx --models"):
         load_models(tmp_path)
+    gpn_onnx = (tmp_path / "gpn.onnx").read_bytes()
     result = deri("export-onnx", "--models", str(tmp_path))  # the remedy it names
     assert result.returncode == 0, result.stderr
+    assert "wrote " in result.stdout and "ppn.onnx" in result.stdout and "dpn.onnx" in result.stdout
+    assert "already made from these checkpoints:" in result.stdout  # gpn's was current: left alone
+    assert (tmp_path / "gpn.onnx").read_bytes() == gpn_onnx
     assert {load_models(tmp_path).runtime(net) for net in ("gpn", "ppn", "dpn")} == {"onnxruntime"}
 
 

@@ -20,7 +20,7 @@ from torch import nn
 from app.errors import UserError
 from app.perception.maps import MapConfig
 from app.policy.models import INPUT_CHANNELS, NET_NAMES, build_net, for_inference
-from app.policy.onnx_nets import OnnxNet, export_onnx, load_onnx
+from app.policy.onnx_nets import OnnxNet, export_onnx, load_onnx, onnx_path
 from app.policy.presets import PRESETS, Preset
 
 CHECKPOINT_FORMAT = 1
@@ -179,11 +179,18 @@ def load_models(folder: Path, preset: str | None = None, map_config: MapConfig |
                      metadata=metas, onnx=onnx)
 
 
-def export_onnx_models(folder: Path) -> list[Path]:
-    """NET.onnx beside each of the folder's checkpoints (what `deri train` writes at its end)."""
-    written = []
+def export_onnx_models(folder: Path) -> tuple[list[Path], list[Path]]:
+    """(written, already current): NET.onnx beside each of the folder's checkpoints (what `deri train`
+    writes at its end), leaving alone those already made from the checkpoint as it is."""
+    written, current = [], []
     for net in NET_NAMES:
         path = checkpoint_path(folder, net)
         model, meta = load_checkpoint(path, net)
+        try:
+            if load_onnx(path, threads=1) is not None:
+                current.append(onnx_path(path))
+                continue
+        except UserError:  # damaged: made again
+            pass
         written.append(export_onnx(model, net, path, meta["map_config"]["size"]))
-    return written
+    return written, current
