@@ -87,7 +87,8 @@ def measure(rig, settings, policy, repeats: int) -> dict[str, list[float]]:
 
 def cpu_model() -> str:
     """The processor's name, so that figures from different machines are not compared unawares (the
-    same decision took 74 ms median on one 2-core machine of this project and 205-263 ms on another)."""
+    same decision took 74 ms median on one 2-core machine of this project and 205-263 ms on another,
+    both with torch; with onnxruntime 119-128 ms on the second, and up to 214 ms in its slow phases)."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):

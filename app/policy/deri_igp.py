@@ -516,7 +516,7 @@ def make_policy(name: str, settings: Settings, models_dir: Path, seed: int | Non
     of 11), as its threads spin waiting for each other. onnxruntime, which runs the nets where their
     .onnx files are, is set not to spin (app/policy/onnx_nets.py) and takes the cores that are free
     (threads.cpu_threads: one per `deri eval` worker), at most DECISION_THREADS. On the idle 2-core
-    machine two threads took a decision from 150 to 123 ms median (benchmarks/decision_speed.py)."""
+    machine two threads took a decision from 131-150 to 119-128 ms median (benchmarks/decision_speed.py)."""
     import torch
 
     from app.policy.checkpoints import load_models  # torch loads only when a learned method is used

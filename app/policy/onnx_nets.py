@@ -1,8 +1,8 @@
 """The nets as ONNX files beside their checkpoints, run by onnxruntime for decisions on the CPU.
 
 Torch's eager mode spends most of a small net's time between its operators (about 130 convolutions per
-net here): one two-agent decision's GPN, PPN and DPN batches took 99 ms on one thread of this project's
-2-core machine with torch and 57 ms with onnxruntime (benchmarks/decision_speed.py runs both).
+net here): one two-agent decision's GPN, PPN and DPN batches took 91 ms on one thread of this project's
+2-core machine with torch and 50 ms with onnxruntime (benchmarks/decision_speed.py, and --torch).
 `deri train` writes NET.onnx beside NET.pt at its end, and `deri export-onnx` does it for checkpoints
 made without one. Each file records the SHA-256 of the checkpoint it was made from: a retrained .pt
 is never run with an older .onnx, the loader falls back to torch then.
