@@ -144,14 +144,14 @@ def build_net(name: str, preset: Preset) -> nn.Module:
 
 def for_inference(net: nn.Module) -> nn.Module:
     """The net for torch to decide with: BatchNorm folded (fold_batchnorm) and the weights in
-    channels-last order, which made one two-agent decision's GPN, PPN and DPN batches about 20% faster
-    on one CPU thread (benchmarks/decision_speed.py --torch)."""
+    channels-last order, which made one two-agent decision's GPN, PPN and DPN batches 14-18% faster
+    on one CPU thread (benchmarks/decision_speed.py --torch, against the code before it)."""
     return fold_batchnorm(net).to(memory_format=torch.channels_last)
 
 
 def fold_batchnorm(net: nn.Module) -> nn.Module:
     """The net in eval mode with each BatchNorm folded into the convolution before it: the same function
-    up to float rounding (about 1e-5 on the logits) with a third fewer operators. It fixes the BatchNorm
+    up to float rounding (at most 8e-5 on the shipped nets' logits) with a third fewer operators. It fixes the BatchNorm
     statistics, so it is for decisions and export only, never for a net that trains on."""
     net.eval()
     _fold_batchnorm(net)

@@ -26,8 +26,8 @@ from app.errors import UserError
 from app.policy.models import INPUT_CHANNELS, fold_batchnorm
 
 CHECKPOINT_SHA256 = "deri_checkpoint_sha256"
-# ONNX's output against torch's for the same input: float rounding is about 1e-5 on the logits; a
-# wrong export is off by far more.
+# ONNX's output against torch's for the same input: float rounding gave at most 8e-5 on the shipped
+# nets' logits (DPN; GPN and PPN 5e-6); a wrong export is off by far more.
 EXPORT_TOLERANCE = 1e-3
 
 
@@ -76,12 +76,9 @@ def _quiet_exporter():
     level = logger.level
     logger.setLevel(logging.ERROR)
     try:
-        with warnings.catch_warnings(), contextlib.redirect_stdout(open(os.devnull, "w")) as devnull:
+        with open(os.devnull, "w") as devnull, contextlib.redirect_stdout(devnull), warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            try:
-                yield
-            finally:
-                devnull.close()
+            yield
     finally:
         logger.setLevel(level)
 
