@@ -375,8 +375,7 @@ def test_pull_samples_spread_with_the_run_settings_variance(models_dir, settings
 
 
 def test_the_chosen_pull_keeps_a_next_grasp(models_dir, observation, settings):
-    # the paper's wide samples: in this scene some of them strand the rope (the default's do not)
-    alone = make_policy("deri-igp-gip", replace(settings, sample_variance_m2=0.5), models_dir, seed=5)
+    alone = make_policy("deri-igp-gip", settings, models_dir, seed=5)
     alone.decide(replace(observation, agents=observation.agents[:1]))
     decision = alone.last_decision
     keeps = [c.keeps_grasp for c in decision.candidates]

@@ -45,13 +45,12 @@ def test_a_fake_run_with_the_learned_policy_weighs_eleven_candidates_per_agent(t
 
 
 def test_a_run_ends_without_a_pull_predicted_only_to_do_harm(tmp_path):
-    """Seed 2028 with the shipped models: after three pulls the box lies 0.11 m from the target and
-    every pull DPN weighs is predicted to leave it further away (0.14 m at best), so none is made. If
-    the models or the sampling change, find another such seed with `deri eval` (reason
-    no-feasible-action, a success)."""
+    """Seed 2049 with the shipped models: after two pulls the box lies 0.16 m from the target and the
+    only agent with rope in reach has pulls that DPN says drag it away (0.5 m), so none is made. If
+    the models are retrained, find another such seed with `deri eval` (reason no-feasible-action)."""
     env = dict(os.environ, MUJOCO_GL="egl")
     done = subprocess.run([sys.executable, "-c", "from app.cli import main; main()", "run", "--fake",
-                           "--policy", "deri-igp-gip", "--seed", "2028", "--out", str(tmp_path)],
+                           "--policy", "deri-igp-gip", "--seed", "2049", "--out", str(tmp_path)],
                           capture_output=True, text=True, env=env, timeout=600, cwd="/")
     assert done.returncode == 0, done.stderr
     events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
