@@ -8,7 +8,6 @@ from typing import Optional
 import typer
 
 from app.errors import UserError
-from app.settings import Settings
 
 
 def eval_command(
@@ -23,7 +22,7 @@ def eval_command(
     workers: int = typer.Option(2, "--workers", min=1, max=64, help="Episodes run at once, one process each."),
     out: Path = typer.Option(Path("runs/eval"), "--out", help="Folder for eval.json, eval.md, plots, episodes/."),
     models: Optional[Path] = typer.Option(None, "--models", help="Checkpoints of the learned methods [default: the shipped models/cpu]."),
-    sample_variance: float = typer.Option(Settings.sample_variance_m2, "--sample-variance", min=0.0,
+    sample_variance: float = typer.Option(0.5, "--sample-variance", min=0.0,
                                           help="Variance (m^2, per axis) of DeRi-IGP's pull samples; the paper's is 0.5."),
     episode_plots: bool = typer.Option(True, "--episode-plots/--no-episode-plots",
                                        help="A top-down PNG per episode under episodes/<method>/."),

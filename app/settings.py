@@ -23,10 +23,7 @@ class Settings:
     pull_height: float = 0.1625  # lift to shoulder height, where horizontal reach is largest
     reach_margin: float = 0.08  # policies stay this far inside the reach
     retreat_xyz: tuple[float, float, float] = (0.0, 0.5, 0.4)  # beside the base, out of the camera's view
-    # DeRi-IGP's Gaussian pull samples around PPN's, per axis. The paper's is 0.5 m^2 (III-C): sigma 0.71 m
-    # against a UR5e's 0.77 m of pull reach puts most samples beyond it, projected onto its edge. With 0.1
-    # deri-igp-gip reached 46 of goal-reaching's seeds 7000-7049 against 41 with 0.5 (0.05: 47).
-    sample_variance_m2: float = 0.1
+    sample_variance_m2: float = 0.5  # DeRi-IGP's Gaussian pull samples around PPN's, per axis (paper, III-C)
     settle_time: float = 1.0  # s after releasing the rope before looking again
     # Task: goal-reaching, paper Section V-C.
     stop_distance: float = 0.10

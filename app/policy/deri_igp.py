@@ -14,8 +14,7 @@ One decision, for all agents at once:
    sampled for the grasp pixel (rg: uniformly over those pixels); its ground point, snapped to the
    nearest rope pixel of the full image, is the grasp. One GPN batch for all agents.
 3. PPN gives the pull point (one batch). m more pull points are drawn from a Gaussian around it in
-   x and y (variance per axis Settings.sample_variance_m2: 0.1 m^2, the paper's 0.5 put most samples
-   beyond the arm's reach; z stays PPN's: the pull height). Every pull point
+   x and y (variance 0.5 m^2 per axis in the paper; z stays PPN's: the pull height). Every pull point
    is projected into the arm's workspace (reach less the policies' margin) and the straight pull from
    the grasp is cut where it would leave it; a sample whose pull ends up shorter than MIN_PULL_M is
    redrawn, and dropped after REDRAWS tries (Decision.dropped counts them).
