@@ -4,23 +4,22 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure  # not pyplot: files only, and it may draw on the PNG writer's thread
+from matplotlib.patches import Circle
 
-matplotlib.use("Agg")  # files only: no display on lab servers or CI
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from app.episode import EpisodeResult  # noqa: E402
+from app.episode import EpisodeResult
 
 AGENT_COLOURS = ["tab:blue", "tab:red", "tab:purple", "tab:brown", "tab:olive", "tab:cyan"]
 
 
 def plot_episode(result: EpisodeResult, reach: float, stop_distance: float, success_distance: float,
                  path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(7, 7))
+    fig = Figure(figsize=(7, 7))
+    ax = fig.subplots()
     for i, (x, y, yaw) in enumerate(result.agents_xy_yaw):
         colour = AGENT_COLOURS[i % len(AGENT_COLOURS)]
-        ax.add_patch(plt.Circle((x, y), reach, color=colour, alpha=0.08))
+        ax.add_patch(Circle((x, y), reach, color=colour, alpha=0.08))
         ax.plot(x, y, "o", markersize=9, color=colour, label=f"agent {i}")
         ax.annotate("", xy=(x + 0.35 * np.cos(yaw), y + 0.35 * np.sin(yaw)), xytext=(x, y),
                     arrowprops=dict(arrowstyle="->", color=colour, linewidth=2))
@@ -43,8 +42,8 @@ def plot_episode(result: EpisodeResult, reach: float, stop_distance: float, succ
     box = np.asarray(result.box_path, dtype=float)
     ax.plot(box[:, 0], box[:, 1], "s-", color="green", markersize=4, label="box path")
     tx, ty = result.target
-    ax.add_patch(plt.Circle((tx, ty), success_distance, fill=False, linestyle="--", color="black"))
-    ax.add_patch(plt.Circle((tx, ty), stop_distance, fill=False, color="black"))
+    ax.add_patch(Circle((tx, ty), success_distance, fill=False, linestyle="--", color="black"))
+    ax.add_patch(Circle((tx, ty), stop_distance, fill=False, color="black"))
     ax.plot(tx, ty, "*", color="black", markersize=14, label="target")
     verdict = "success" if result.success else "failure"
     ax.set_title(f"seed {result.seed}: {verdict} ({result.reason}), {result.steps} steps, "
@@ -56,4 +55,3 @@ def plot_episode(result: EpisodeResult, reach: float, stop_distance: float, succ
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)

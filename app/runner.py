@@ -3,6 +3,7 @@ summary.json at the end, or of the episodes finished so far when the run is cut 
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 
 from rich.console import Console
@@ -12,6 +13,7 @@ from app.episode import EpisodeResult, StepRecord, run_episode
 from app.event_log import EventLog, write_json
 from app.metrics import summarise, summarise_episodes
 from app.plots import plot_episode
+from app.png_writer import PngWriter
 from app.policy.types import Policy
 from app.human_activity import ActivityDetector, KeySignal
 from app.perception.segmentation import ColourThresholds
@@ -65,7 +67,7 @@ def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds:
     try:
         if session is None:
             clear_outputs(out)
-        with EventLog(out / "events.jsonl", fsync=session is not None) as log, Progress(
+        with PngWriter(console) as pngs, EventLog(out / "events.jsonl", fsync=session is not None) as log, Progress(
             TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
             TimeElapsedColumn(), console=console, transient=True, disable=len(seeds) == 1,
         ) as progress:
@@ -73,8 +75,9 @@ def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds:
 
             def show_step(seed: int, rec: StepRecord) -> None:
                 console.print(describe_step(seed, rec))
-                if session is None:  # a study session's folder holds only what its README lists
-                    policy.plot_decision(out / "decisions" / f"episode_{seed:04d}_step_{rec.step:02d}.png")
+                draw = policy.decision_plot()
+                if draw is not None and session is None:  # a study session's folder holds only what its README lists
+                    pngs.submit(draw, out / "decisions" / f"episode_{seed:04d}_step_{rec.step:02d}.png")
             for seed in seeds:
                 rig, pending = pending or open_episode(request, settings, seed), None
                 with rig:
@@ -84,8 +87,8 @@ def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds:
                                          frames=(lambda step, seed=seed: session.frame_sink(seed, step))
                                          if session is not None else None)
                 results.append(result)
-                plot_episode(result, reach, settings.stop_distance, settings.success_distance,
-                             out / f"episode_{seed:04d}.png")
+                pngs.submit(partial(plot_episode, result, reach, settings.stop_distance, settings.success_distance),
+                            out / f"episode_{seed:04d}.png")
                 verdict = "[green]success[/]" if result.success else "[red]failure[/]"
                 console.print(f"episode {seed}: {verdict} after {result.steps} steps ({result.reason}), "
                               f"final offset {result.final_offset:.3f} m")

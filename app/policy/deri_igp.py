@@ -60,7 +60,9 @@ sampling and DPN selection follow.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -268,12 +270,10 @@ class DeRiIGP(Policy):
     def explain(self) -> dict | None:
         return self.last_decision.summary() if self.last_decision is not None else None
 
-    def plot_decision(self, path: Path) -> bool:
+    def decision_plot(self) -> Callable[[Path], None] | None:
         if self.last_decision is None:
-            return False
-        path.parent.mkdir(parents=True, exist_ok=True)
-        plot_decision(self.last_decision, path)
-        return True
+            return None
+        return partial(plot_decision, self.last_decision)  # a Decision is never changed once made
 
     # -- per agent: subgoal and maps --------------------------------------------------------------
 
@@ -534,14 +534,12 @@ def plot_decision(decision: Decision, path: Path) -> None:
     """Per agent: GPN's grasp map over the camera view with the chosen grasp, and the S-RPM window with
     the subgoal region, the subgoal, every candidate's pull point and predicted outcome (the chosen one
     ringed)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # not pyplot: this may draw on the PNG writer's thread
 
     n = len(decision.agents)
     height = 4.2 * n
-    fig, axes = plt.subplots(n, 3, figsize=(13, height), squeeze=False)
+    fig = Figure(figsize=(13, height))
+    axes = fig.subplots(n, 3, squeeze=False)
     # Fixed margins (room for the suptitle and each panel's title) instead of tight_layout, whose
     # extra draw pass took 0.27 of 0.94 s per decision PNG, written at every step.
     fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01, top=1 - 0.62 / height, wspace=0.05, hspace=0.12)
@@ -593,5 +591,5 @@ def plot_decision(decision: Decision, path: Path) -> None:
     now = float(np.linalg.norm(decision.box_world - decision.target_world))
     fig.suptitle(f"{decision.method}: agent {chosen.agent} acts; box-target {now:.2f} m now, "
                  f"{chosen.score:.2f} m predicted; {len(decision.candidates)} candidates, {decision.dropped} dropped")
+    path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
-    plt.close(fig)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -67,7 +69,8 @@ class Policy:
         """What the last decision weighed, as a JSON-able dict for the event log; None if nothing to say."""
         return None
 
-    def plot_decision(self, path) -> bool:
-        """Draw the last decision (maps, candidates, the chosen pull) as a PNG at `path`; False when
-        this policy has nothing to draw."""
-        return False
+    def decision_plot(self) -> Callable[[Path], None] | None:
+        """A function that draws the last decision (maps, candidates, the chosen pull) as a PNG at the
+        path it is given, bound to that decision so that another thread can draw it while the next one
+        is made; None when this policy has nothing to draw."""
+        return None
