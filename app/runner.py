@@ -75,8 +75,8 @@ def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds:
 
             def show_step(seed: int, rec: StepRecord) -> None:
                 console.print(describe_step(seed, rec))
-                draw = policy.decision_plot()
-                if draw is not None and session is None:  # a study session's folder holds only what its README lists
+                # a study session's folder holds only what its README lists
+                if session is None and (draw := policy.decision_plot()) is not None:
                     pngs.submit(draw, out / "decisions" / f"episode_{seed:04d}_step_{rec.step:02d}.png")
             for seed in seeds:
                 rig, pending = pending or open_episode(request, settings, seed), None
