@@ -14,7 +14,7 @@ from app.perception.maps import MapConfig, SRPMWindow, ground_to_map_pixel
 from app.perception.segmentation import ColourThresholds
 from app.policy.checkpoints import save_untrained_models
 from app.policy.deri_igp import (
-    METHOD_OPTIONS, DeRiIGP, make_policy, plot_decision, rope_meets_band, score_outcomes,
+    METHOD_OPTIONS, DeRiIGP, PullReach, make_policy, plot_decision, rope_meets_band, score_outcomes,
 )
 from app.policy.registry import METHODS, get_method
 from app.policy.subgoals import plan_gip, plan_lgp
@@ -360,6 +360,51 @@ def test_selection_sets_aside_candidates_that_strand_their_rope():
     assert finishing.keeps_grasp[0] and int(np.argmin(finishing.scores)) == 0
     alone = score_outcomes(maps[:1], goal.mask[None], [win], [np.eye(4)], TARGET, BOX_XY, pulls[:1], [BAND], 0.1)
     assert np.isfinite(alone.scores[0])  # when every candidate strands its rope, they all compete again
+
+
+# -- step 8: the box between two opposite agents (at the origin and 6 m ahead), the target 0.4 m aside
+OPPOSITE = PullReach(np.array([[0.0, 0.0], [6.0, 0.0]]), reach_m=0.77)
+MIDDLE, ASIDE = np.array([3.0, 0.0]), np.array([3.0, 0.4])
+TOWARDS_FIRST, TOWARDS_FIRST_ASIDE = np.array([2.6, 0.0]), np.array([2.6, 0.1])  # pulls by the first agent
+
+
+def test_one_pull_from_between_opposite_agents_hardly_gets_nearer_a_target_aside():
+    half = np.arcsin(0.77 / 3.0)  # each agent's cone, seen from the box
+    # the best single pull runs along a cone's edge: it shortens the 0.4 m to 0.4 cos(half)
+    assert OPPOSITE.nearest(MIDDLE, ASIDE) == pytest.approx(0.4 * np.cos(half), abs=0.002)
+    # from beside the first agent's axis the second agent's cone points nearer the target
+    offset = ASIDE - TOWARDS_FIRST_ASIDE
+    half_b = np.arcsin(0.77 / np.linalg.norm(np.array([6.0, 0.0]) - TOWARDS_FIRST_ASIDE))
+    edge = np.arctan2(-0.1, 3.4) + half_b
+    expected = np.linalg.norm(offset) * np.sin(np.arctan2(offset[1], offset[0]) - edge)
+    assert OPPOSITE.nearest(TOWARDS_FIRST_ASIDE, ASIDE) == pytest.approx(expected, abs=0.005)
+    assert OPPOSITE.nearest(ASIDE + 0.05, ASIDE) < 0.075  # near the target already: at most where it is
+    assert PullReach(np.array([[3.2, 0.0]]), 0.77).nearest(MIDDLE, ASIDE) == pytest.approx(0.4)  # within reach
+
+
+def test_without_progress_the_pull_that_sets_up_the_next_is_chosen():
+    win = SRPMWindow(MIDDLE, MapConfig())
+    goal = plan_gip(win, ASIDE, 0.85)
+    maps = np.stack([win.blob(np.asarray(p)[None]) for p in (MIDDLE, TOWARDS_FIRST, TOWARDS_FIRST_ASIDE)])
+    args = (maps, np.stack([goal.mask] * 3), [win] * 3, [np.eye(4)] * 3, ASIDE, MIDDLE)
+    plain = score_outcomes(*args)
+    assert not plain.on_region and not plain.set_up and int(np.argmin(plain.scores)) == 0  # stays put
+    ahead = score_outcomes(*args, lookahead=OPPOSITE)
+    assert ahead.set_up and not ahead.declined and int(np.argmin(ahead.scores)) == 2
+    assert ahead.scores[2] == pytest.approx(OPPOSITE.nearest(ahead.world[2], ASIDE))
+    # a single agent cannot set up anything: the plain fallback stands
+    alone = score_outcomes(*args, lookahead=PullReach(np.array([[0.0, 0.0]]), 0.77))
+    assert not alone.set_up and list(alone.scores) == list(plain.scores)
+
+
+def test_the_look_ahead_leaves_predicted_progress_alone():
+    win = SRPMWindow(BOX_XY, MapConfig())
+    goal = plan_gip(win, TARGET, 0.85)
+    maps = np.stack([win.blob(np.asarray(p)[None]) for p in (OFF_REGION, IN_REGION, BOX_XY)])
+    args = (maps, np.stack([goal.mask] * 3), [win] * 3, [np.eye(4)] * 3, TARGET, BOX_XY)
+    ahead = score_outcomes(*args, lookahead=PullReach(np.array([[0.0, 0.0], [6.0, 0.0]]), 0.77))
+    assert ahead.on_region and not ahead.set_up
+    np.testing.assert_array_equal(ahead.scores, score_outcomes(*args).scores)
 
 
 def test_pull_samples_spread_with_the_run_settings_variance(models_dir, settings):

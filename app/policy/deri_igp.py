@@ -94,6 +94,10 @@ REGION_PEAK_FRACTION = 0.5  # the masked peak must be this share of the unmasked
 REGRASP_INSET_M = 0.10  # the rope must cross the grasp band this far inside its outer edge: it does not
 # lie exactly straight after release, and a rope at the edge is often just out of reach
 GRASP_SOURCES = ("gpn", "random", "held")
+# How far one more pull is assumed to carry the box in step 8's look-ahead: executed pulls of 0.5-1.2 m
+# moved it 0.35-0.8 m (runs/base7000, seeds 7000-7049); this stays below most of them.
+LOOKAHEAD_MOVE_M = 0.5
+LOOKAHEAD_DIRECTIONS = 31  # pull directions sampled across each agent's cone
 
 
 @dataclass(frozen=True)
@@ -170,6 +174,7 @@ class Decision:
     competed_on_region: bool  # True: some candidate was predicted to reach its region and make progress
     box_estimated: bool = False  # the box was not seen: box_world is the far end of the perceived rope
     declined: bool = False  # even the chosen candidate was predicted to move the box away: no action
+    set_up: bool = False  # the choice was made for where the next pull could take the box from there (step 8)
 
     @property
     def dropped(self) -> int:
@@ -189,6 +194,7 @@ class Decision:
             "box_world": self.box_world.tolist(),
             "box_estimated": self.box_estimated,
             "declined": self.declined,
+            "set_up": self.set_up,
             "subgoals_base": [a.subgoal.point.tolist() for a in self.agents],
             "scores": [_finite(c.score) for c in self.candidates],
         }
@@ -213,6 +219,7 @@ class DeRiIGP(Policy):
         self.rng = np.random.default_rng(options.seed)
         self._episode_start = False
         self.pull_workspace: Workspace = settings.workspace.shrunk(settings.reach_margin)
+        self.pull_reach = self.pull_workspace.horizontal_reach(settings.pull_height)  # where pulls end
         self.last_decision: Decision | None = None
         self._bands: dict[tuple, np.ndarray] = {}  # grasp band per camera calibration
 
@@ -258,11 +265,12 @@ class DeRiIGP(Policy):
             np.stack([p.maps.depth for p, _, _ in rows]), np.stack([p.maps.labels for p, _, _ in rows]),
             np.stack([p.grasp_pixel for p, _, _ in rows]), np.stack([q for _, q, _ in rows]),
             [p.maps.window for p, _, _ in rows]))
-        candidates, on_region, declined = self._score(rows, maps, obs)
+        candidates, result = self._score(rows, maps, obs)
         chosen = int(np.argmin([c.score for c in candidates]))
         self.last_decision = Decision(self.name, agents, candidates, maps, chosen, np.asarray(obs.box_world, float),
-                                      np.asarray(obs.target_world, float), on_region, estimated, declined)
-        if declined:
+                                      np.asarray(obs.target_world, float), result.on_region, estimated,
+                                      result.declined, result.set_up)
+        if result.declined:
             return None
         best = candidates[chosen]
         return IGPAction(best.agent, best.grasp_base, (best.pull_base,))
@@ -390,7 +398,7 @@ class DeRiIGP(Policy):
 
     # -- selection --------------------------------------------------------------------------------
 
-    def _score(self, rows, maps: np.ndarray, obs: Observation) -> tuple[list[Candidate], bool, bool]:
+    def _score(self, rows, maps: np.ndarray, obs: Observation) -> tuple[list[Candidate], Scores]:
         # DeRi-Bot never lets go of its rope: it needs no next grasp.
         needed = self.options.grasp != "held"
         bands: dict[int, np.ndarray | None] = {}
@@ -401,12 +409,14 @@ class DeRiIGP(Policy):
                                 [p.maps.window for p, _, _ in rows], [p.agent.T_world_base for p, _, _ in rows],
                                 np.asarray(obs.target_world, dtype=float), np.asarray(obs.box_world, dtype=float),
                                 np.stack([p.agent.to_world(q)[:2] for p, q, _ in rows]),
-                                [bands[id(p)] for p, _, _ in rows], self.settings.stop_distance)
+                                [bands[id(p)] for p, _, _ in rows], self.settings.stop_distance,
+                                PullReach(np.array([p.agent.base_xy_world for p in {id(p): p for p, _, _ in rows}.values()]),
+                                          self.pull_reach))
         candidates = [Candidate(p.index, p.grasp, p.grasp_pixel, p.start, q, proposed, result.rc[k],
                                 result.world[k], bool(result.in_region[k]), bool(result.keeps_grasp[k]),
                                 float(result.scores[k]))
                       for k, (p, q, proposed) in enumerate(rows)]
-        return candidates, result.on_region, result.declined
+        return candidates, result
 
     def _band_world(self, p: _Proposal) -> np.ndarray:
         """The agent's grasp band less its outer REGRASP_INSET_M, world x, y."""
@@ -426,14 +436,16 @@ class Scores:
     scores: np.ndarray  # (B,) predicted box-target distance; inf: not in the running
     on_region: bool  # whether candidates competed on their in-region readings
     declined: bool = False  # step 7: even the best score is further from the target than the box is now
+    set_up: bool = False  # step 8: scores are the distances one more pull could reach from each prediction
 
 
 def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow], T_world_base: list[np.ndarray],
                    target_world: np.ndarray, box_world: np.ndarray, pulls_world: np.ndarray | None = None,
-                   bands_world: list[np.ndarray | None] | None = None, stop_distance: float = 0.0) -> Scores:
-    """Steps 5 to 7 of the module's note, on DPN's (B, w, w) outcome maps and each candidate's region
+                   bands_world: list[np.ndarray | None] | None = None, stop_distance: float = 0.0,
+                   lookahead: PullReach | None = None) -> Scores:
+    """Steps 5 to 8 of the module's note, on DPN's (B, w, w) outcome maps and each candidate's region
     mask; `pulls_world` (B, 2) and `bands_world` (per candidate its agent's grasp band, world x, y; None:
-    no next grasp needed) for step 6, which is skipped without them."""
+    no next grasp needed) for step 6, which is skipped without them; step 8 only with `lookahead`."""
     now = float(np.linalg.norm(box_world - target_world))
     full_rc, full_peak = peak_positions(maps)
     region_rc, region_peak = peak_positions(maps * masks)
@@ -458,10 +470,43 @@ def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow
         return Scores(np.where(in_region[:, None], region_rc, full_rc),
                       np.where(in_region[:, None], region_world, full_world), in_region, keeps,
                       np.where(progress, d_region, np.inf), True)
+    if lookahead is not None:  # step 8: no single pull gets nearer; one that sets up the next may
+        two_pulls = np.array([lookahead.nearest(p, target_world) for p in full_world])
+        if np.min(np.where(eligible, two_pulls, np.inf)) < lookahead.nearest(box_world, target_world) - windows[0].resolution:
+            return Scores(full_rc, full_world, in_region, keeps, np.where(eligible, two_pulls, np.inf), False,
+                          set_up=True)
     scores = np.where(eligible, d_full, np.inf)
     best = int(np.argmin(scores))
     return Scores(full_rc, full_world, in_region, keeps, scores, False,
                   declined=bool(scores[best] > now + windows[best].resolution))
+
+
+@dataclass(frozen=True)
+class PullReach:
+    """Where one more pull can take the box, from geometry alone (step 8): a rope pulls the box
+    towards the gripper, which ends its pull within `reach_m` of its base, so from a point p the box
+    can go along any direction of the cone from p to that disc, by up to `move_m` (and not into the
+    disc). The agents are those with a grasp now; their ropes are assumed to stay graspable."""
+
+    bases_world: np.ndarray  # (n, 2)
+    reach_m: float
+    move_m: float = LOOKAHEAD_MOVE_M
+
+    def nearest(self, p: np.ndarray, target: np.ndarray) -> float:
+        """The least box-target distance from p after at most one more pull of any agent."""
+        p, target = np.asarray(p, float), np.asarray(target, float)
+        best = float(np.linalg.norm(target - p))
+        for base in self.bases_world:
+            axis = base - p
+            d = float(np.linalg.norm(axis))
+            if d <= self.reach_m:  # the box is within reach: no cone to speak of
+                continue
+            half = np.arcsin(self.reach_m / d)
+            angles = np.arctan2(axis[1], axis[0]) + np.linspace(-half, half, LOOKAHEAD_DIRECTIONS)
+            u = np.column_stack([np.cos(angles), np.sin(angles)])
+            s = np.clip(u @ (target - p), 0.0, min(self.move_m, d - self.reach_m))
+            best = min(best, float(np.min(np.linalg.norm(p + s[:, None] * u - target, axis=1))))
+        return best
 
 
 def rope_meets_band(pull_xy: np.ndarray, box_xy: np.ndarray, band_xy: np.ndarray, tolerance: float = 0.03) -> bool:
