@@ -379,6 +379,9 @@ def test_one_pull_from_between_opposite_agents_hardly_gets_nearer_a_target_aside
     expected = np.linalg.norm(offset) * np.sin(np.arctan2(offset[1], offset[0]) - edge)
     assert OPPOSITE.nearest(TOWARDS_FIRST_ASIDE, ASIDE) == pytest.approx(expected, abs=0.005)
     assert OPPOSITE.nearest(ASIDE + 0.05, ASIDE) < 0.075  # near the target already: at most where it is
+    # the second agent's pull alone: from the middle the first agent's cone no longer counts, the same here
+    assert OPPOSITE.nearest(MIDDLE, ASIDE, acting_base=np.zeros(2)) == pytest.approx(0.4 * np.cos(half), abs=0.002)
+    assert OPPOSITE.nearest(TOWARDS_FIRST_ASIDE, ASIDE, acting_base=np.array([6.0, 0.0])) == pytest.approx(0.5)
     assert PullReach(np.array([[3.2, 0.0]]), 0.77).nearest(MIDDLE, ASIDE) == pytest.approx(0.4)  # within reach
 
 
@@ -395,6 +398,9 @@ def test_without_progress_the_pull_that_sets_up_the_next_is_chosen():
     # a single agent cannot set up anything: the plain fallback stands
     alone = score_outcomes(*args, lookahead=PullReach(np.array([[0.0, 0.0]]), 0.77))
     assert not alone.set_up and list(alone.scores) == list(plain.scores)
+    # nor is anything set up where stopping would already be a success
+    settled = score_outcomes(*args, lookahead=PullReach(OPPOSITE.bases_world, 0.77, success_distance=0.5))
+    assert not settled.set_up and list(settled.scores) == list(plain.scores)
 
 
 def test_the_look_ahead_leaves_predicted_progress_alone():

@@ -401,17 +401,15 @@ class DeRiIGP(Policy):
     def _score(self, rows, maps: np.ndarray, obs: Observation) -> tuple[list[Candidate], Scores]:
         # DeRi-Bot never lets go of its rope: it needs no next grasp.
         needed = self.options.grasp != "held"
-        bands: dict[int, np.ndarray | None] = {}
-        for p, _, _ in rows:  # once per agent, not per candidate
-            if id(p) not in bands:
-                bands[id(p)] = self._band_world(p) if needed else None
+        proposals = list({id(p): p for p, _, _ in rows}.values())  # once per agent, not per candidate
+        bands = {id(p): self._band_world(p) if needed else None for p in proposals}
         result = score_outcomes(maps, np.stack([p.subgoal.mask for p, _, _ in rows]),
                                 [p.maps.window for p, _, _ in rows], [p.agent.T_world_base for p, _, _ in rows],
                                 np.asarray(obs.target_world, dtype=float), np.asarray(obs.box_world, dtype=float),
                                 np.stack([p.agent.to_world(q)[:2] for p, q, _ in rows]),
                                 [bands[id(p)] for p, _, _ in rows], self.settings.stop_distance,
-                                PullReach(np.array([p.agent.base_xy_world for p in {id(p): p for p, _, _ in rows}.values()]),
-                                          self.pull_reach))
+                                PullReach(np.array([p.agent.base_xy_world for p in proposals]), self.pull_reach,
+                                          self.settings.success_distance))
         candidates = [Candidate(p.index, p.grasp, p.grasp_pixel, p.start, q, proposed, result.rc[k],
                                 result.world[k], bool(result.in_region[k]), bool(result.keeps_grasp[k]),
                                 float(result.scores[k]))
@@ -425,7 +423,6 @@ class DeRiIGP(Policy):
         ground = ground[np.linalg.norm(ground[:, :2], axis=1) <= outer - REGRASP_INSET_M]
         T = np.asarray(p.agent.T_world_base, dtype=float)
         return (ground @ T[:3, :3].T + T[:3, 3])[:, :2]
-
 
 @dataclass(frozen=True)
 class Scores:
@@ -470,8 +467,10 @@ def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow
         return Scores(np.where(in_region[:, None], region_rc, full_rc),
                       np.where(in_region[:, None], region_world, full_world), in_region, keeps,
                       np.where(progress, d_region, np.inf), True)
-    if lookahead is not None:  # step 8: no single pull gets nearer; one that sets up the next may
-        two_pulls = np.array([lookahead.nearest(p, target_world) for p in full_world])
+    if lookahead is not None and now >= lookahead.success_distance:
+        # step 8: no single pull is predicted to get nearer; one that sets up another agent's may
+        two_pulls = np.array([lookahead.nearest(p, target_world, np.asarray(T)[:2, 3])
+                              for p, T in zip(full_world, T_world_base)])
         if np.min(np.where(eligible, two_pulls, np.inf)) < lookahead.nearest(box_world, target_world) - windows[0].resolution:
             return Scores(full_rc, full_world, in_region, keeps, np.where(eligible, two_pulls, np.inf), False,
                           set_up=True)
@@ -486,17 +485,25 @@ class PullReach:
     """Where one more pull can take the box, from geometry alone (step 8): a rope pulls the box
     towards the gripper, which ends its pull within `reach_m` of its base, so from a point p the box
     can go along any direction of the cone from p to that disc, by up to `move_m` (and not into the
-    disc). The agents are those with a grasp now; their ropes are assumed to stay graspable."""
+    disc). The agents are those with a grasp now; their ropes are taken to stay in reach. (Not counting
+    on an agent that the set-up pull takes the box further from than its nearest rope point lies inside
+    its grasp band, as if the rope were taut, cost 3 of 48 successes on seeds 7000-7049.) Within
+    `success_distance` nothing is set up: a set-up pull takes the box away, and there it would be
+    staking a success on a prediction two pulls ahead."""
 
     bases_world: np.ndarray  # (n, 2)
     reach_m: float
+    success_distance: float = 0.0
     move_m: float = LOOKAHEAD_MOVE_M
 
-    def nearest(self, p: np.ndarray, target: np.ndarray) -> float:
-        """The least box-target distance from p after at most one more pull of any agent."""
+    def nearest(self, p: np.ndarray, target: np.ndarray, acting_base: np.ndarray | None = None) -> float:
+        """The least box-target distance from p after at most one more pull by any agent but the one
+        whose base is `acting_base` (a zig-zag needs two agents: one alone pulls the box in one go)."""
         p, target = np.asarray(p, float), np.asarray(target, float)
         best = float(np.linalg.norm(target - p))
         for base in self.bases_world:
+            if acting_base is not None and np.allclose(base, acting_base, atol=1e-6):
+                continue
             axis = base - p
             d = float(np.linalg.norm(axis))
             if d <= self.reach_m:  # the box is within reach: no cone to speak of
