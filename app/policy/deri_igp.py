@@ -51,6 +51,17 @@ One decision, for all agents at once:
    leave the box in place still goes ahead: it brings rope into reach. In goal-reaching this took
    deri-igp-gip from 44 to 46 of 50 and lost none (runs/eval-goal-v9): twice an agent without rope in
    reach was left with pulls only away from a target 0.11-0.16 m off.
+8. A pull that sets up the next (our addition). Every goal-reaching failure on seeds 7000-7049 ended
+   the same way: the box between two nearly opposite agents (161-176 degrees apart as seen from it),
+   the target 0.2-0.4 m to the side, outside both agents' cones of pull directions, so that no single
+   pull gets nearer and the episode ends by rule (ii), (iii) or the step limit. A zig-zag does:
+   towards one agent and aside, then back towards the other and aside again. So when no candidate is
+   predicted to make progress (step 5's fallback), each candidate is scored by the nearest the box
+   could come to the target with one more pull by another agent from its predicted box (PullReach: the
+   cone from there to that agent's reach disc, LOOKAHEAD_MOVE_M along it), and if the best of these
+   beats what one pull from where the box is could reach by more than a pixel, the best is executed
+   (Decision.set_up). Not within the success distance: there a set-up would stake a success. On seeds
+   7000-7049 this took deri-igp-gip from 42 to 48 of 50 (runs/base7000, runs/look2-7000).
 
 DeRi-Bot (grasp None): each gripper already holds its rope's end; there is no GPN. The held end (the
 tool centre point) is the pull's start and, drawn into s, the grasp pixel PPN and DPN see; the same
@@ -641,7 +652,8 @@ def plot_decision(decision: Decision, path: Path) -> None:
             ax.set_xticks([])
             ax.set_yticks([])
     now = float(np.linalg.norm(decision.box_world - decision.target_world))
+    predicted = "after another agent's pull (a set-up)" if decision.set_up else "predicted"
     fig.suptitle(f"{decision.method}: agent {chosen.agent} acts; box-target {now:.2f} m now, "
-                 f"{chosen.score:.2f} m predicted; {len(decision.candidates)} candidates, {decision.dropped} dropped")
+                 f"{chosen.score:.2f} m {predicted}; {len(decision.candidates)} candidates, {decision.dropped} dropped")
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
