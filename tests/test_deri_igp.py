@@ -317,6 +317,23 @@ def test_a_pull_predicted_only_to_move_the_box_away_is_declined():
     assert not _score([AWAY, IN_REGION], "gip").declined  # progress competes
 
 
+def test_within_the_success_distance_only_a_pull_predicted_to_get_nearer_is_made():
+    nearer = np.array([2.7, 0.5])  # 1.8 m from the target: nearer, but outside GIP's region
+    assert not _score([AWAY, BOX_XY], "gip").declined  # outside the success distance the box may stay
+    win = SRPMWindow(BOX_XY, MapConfig())
+    goal = plan_gip(win, TARGET, 0.85)
+
+    def within(points):
+        maps = np.stack([win.blob(np.asarray(p)[None]) for p in points])
+        n = len(points)
+        return score_outcomes(maps, np.stack([goal.mask] * n), [win] * n, [np.eye(4)] * n, TARGET, BOX_XY,
+                              success_distance=2.5)
+
+    assert within([AWAY, BOX_XY]).declined  # 2 m off, within 2.5 m: staying put is not worth a pull
+    result = within([BOX_XY, nearer])
+    assert not result.on_region and not result.declined and int(np.argmin(result.scores)) == 1
+
+
 def test_the_policy_takes_no_action_when_it_declines(models_dir, observation, settings):
     policy = make_policy("deri-igp-gip", settings, models_dir)
     box = np.asarray(observation.box_world, dtype=float)
@@ -398,9 +415,9 @@ def test_without_progress_the_pull_that_sets_up_the_next_is_chosen():
     # a single agent cannot set up anything: the plain fallback stands
     alone = score_outcomes(*args, lookahead=PullReach(np.array([[0.0, 0.0]]), 0.77))
     assert not alone.set_up and list(alone.scores) == list(plain.scores)
-    # nor is anything set up where stopping would already be a success
-    settled = score_outcomes(*args, lookahead=PullReach(OPPOSITE.bases_world, 0.77, success_distance=0.5))
-    assert not settled.set_up and list(settled.scores) == list(plain.scores)
+    # nor is anything set up where stopping would already be a success: there the box stays (step 7)
+    settled = score_outcomes(*args, lookahead=OPPOSITE, success_distance=0.5)
+    assert not settled.set_up and settled.declined and list(settled.scores) == list(plain.scores)
 
 
 def test_the_look_ahead_leaves_predicted_progress_alone():

@@ -50,7 +50,10 @@ One decision, for all agents at once:
    pulling it away until rule (ii) of Section V-C ends it three steps later. A pull predicted to
    leave the box in place still goes ahead: it brings rope into reach. In goal-reaching this took
    deri-igp-gip from 44 to 46 of 50 and lost none (runs/eval-goal-v9): twice an agent without rope in
-   reach was left with pulls only away from a target 0.11-0.16 m off.
+   reach was left with pulls only away from a target 0.11-0.16 m off. Within the success distance a
+   pull must be predicted to get nearer by more than a pixel, or none is made: there the box is
+   where the task wants it, and a pull predicted to do nothing can still move it (seed 1007: at
+   0.195 m, the sixth such pull took the box to 0.23 m and the episode was lost; 7035 likewise).
 8. A pull that sets up the next (our addition). Every goal-reaching failure on seeds 7000-7049 ended
    the same way: the box between two nearly opposite agents (161-176 degrees apart as seen from it),
    the target 0.2-0.4 m to the side, outside both agents' cones of pull directions, so that no single
@@ -60,7 +63,7 @@ One decision, for all agents at once:
    could come to the target with one more pull by another agent from its predicted box (PullReach: the
    cone from there to that agent's reach disc, LOOKAHEAD_MOVE_M along it), and if the best of these
    beats what one pull from where the box is could reach by more than a pixel, the best is executed
-   (Decision.set_up). Not within the success distance: there a set-up would stake a success. On seeds
+   (Decision.set_up). Not within the success distance, where step 7 already ends the episode. On seeds
    7000-7049 this took deri-igp-gip from 42 to 48 of 50 (runs/base7000, runs/look2-7000).
 
 DeRi-Bot (grasp None): each gripper already holds its rope's end; there is no GPN. The held end (the
@@ -419,8 +422,8 @@ class DeRiIGP(Policy):
                                 np.asarray(obs.target_world, dtype=float), np.asarray(obs.box_world, dtype=float),
                                 np.stack([p.agent.to_world(q)[:2] for p, q, _ in rows]),
                                 [bands[id(p)] for p, _, _ in rows], self.settings.stop_distance,
-                                PullReach(np.array([p.agent.base_xy_world for p in proposals]), self.pull_reach,
-                                          self.settings.success_distance))
+                                PullReach(np.array([p.agent.base_xy_world for p in proposals]), self.pull_reach),
+                                self.settings.success_distance)
         candidates = [Candidate(p.index, p.grasp, p.grasp_pixel, p.start, q, proposed, result.rc[k],
                                 result.world[k], bool(result.in_region[k]), bool(result.keeps_grasp[k]),
                                 float(result.scores[k]))
@@ -450,7 +453,7 @@ class Scores:
 def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow], T_world_base: list[np.ndarray],
                    target_world: np.ndarray, box_world: np.ndarray, pulls_world: np.ndarray | None = None,
                    bands_world: list[np.ndarray | None] | None = None, stop_distance: float = 0.0,
-                   lookahead: PullReach | None = None) -> Scores:
+                   lookahead: PullReach | None = None, success_distance: float = 0.0) -> Scores:
     """Steps 5 to 8 of the module's note, on DPN's (B, w, w) outcome maps and each candidate's region
     mask; `pulls_world` (B, 2) and `bands_world` (per candidate its agent's grasp band, world x, y; None:
     no next grasp needed) for step 6, which is skipped without them; step 8 only with `lookahead`."""
@@ -478,7 +481,7 @@ def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow
         return Scores(np.where(in_region[:, None], region_rc, full_rc),
                       np.where(in_region[:, None], region_world, full_world), in_region, keeps,
                       np.where(progress, d_region, np.inf), True)
-    if lookahead is not None and now >= lookahead.success_distance:
+    if lookahead is not None and now >= success_distance:
         # step 8: no single pull is predicted to get nearer; one that sets up another agent's may
         two_pulls = np.array([lookahead.nearest(p, target_world, np.asarray(T)[:2, 3])
                               for p, T in zip(full_world, T_world_base)])
@@ -487,8 +490,9 @@ def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow
                           set_up=True)
     scores = np.where(eligible, d_full, np.inf)
     best = int(np.argmin(scores))
-    return Scores(full_rc, full_world, in_region, keeps, scores, False,
-                  declined=bool(scores[best] > now + windows[best].resolution))
+    # Step 7; within the success distance only a pull predicted to get nearer is worth its risk.
+    allowed = now - windows[best].resolution if now < success_distance else now + windows[best].resolution
+    return Scores(full_rc, full_world, in_region, keeps, scores, False, declined=bool(scores[best] > allowed))
 
 
 @dataclass(frozen=True)
@@ -498,13 +502,10 @@ class PullReach:
     can go along any direction of the cone from p to that disc, by up to `move_m` (and not into the
     disc). The agents are those with a grasp now; their ropes are taken to stay in reach. (Not counting
     on an agent that the set-up pull takes the box further from than its nearest rope point lies inside
-    its grasp band, as if the rope were taut, cost 3 of 48 successes on seeds 7000-7049.) Within
-    `success_distance` nothing is set up: a set-up pull takes the box away, and there it would be
-    staking a success on a prediction two pulls ahead."""
+    its grasp band, as if the rope were taut, cost 3 of 48 successes on seeds 7000-7049.)"""
 
     bases_world: np.ndarray  # (n, 2)
     reach_m: float
-    success_distance: float = 0.0
     move_m: float = LOOKAHEAD_MOVE_M
 
     def nearest(self, p: np.ndarray, target: np.ndarray, acting_base: np.ndarray | None = None) -> float:
