@@ -483,8 +483,7 @@ def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow
                       np.where(progress, d_region, np.inf), True)
     if lookahead is not None and now >= success_distance:
         # step 8: no single pull is predicted to get nearer; one that sets up another agent's may
-        two_pulls = np.array([lookahead.nearest(p, target_world, np.asarray(T)[:2, 3])
-                              for p, T in zip(full_world, T_world_base)])
+        two_pulls = lookahead.nearest_all(full_world, target_world, np.array([np.asarray(T)[:2, 3] for T in T_world_base]))
         if np.min(np.where(eligible, two_pulls, np.inf)) < lookahead.nearest(box_world, target_world) - windows[0].resolution:
             return Scores(full_rc, full_world, in_region, keeps, np.where(eligible, two_pulls, np.inf), False,
                           set_up=True)
@@ -511,20 +510,27 @@ class PullReach:
     def nearest(self, p: np.ndarray, target: np.ndarray, acting_base: np.ndarray | None = None) -> float:
         """The least box-target distance from p after at most one more pull by any agent but the one
         whose base is `acting_base` (a zig-zag needs two agents: one alone pulls the box in one go)."""
-        p, target = np.asarray(p, float), np.asarray(target, float)
-        best = float(np.linalg.norm(target - p))
+        acting = None if acting_base is None else np.asarray(acting_base, float)[None]
+        return float(self.nearest_all(np.asarray(p, float)[None], target, acting)[0])
+
+    def nearest_all(self, points: np.ndarray, target: np.ndarray, acting_bases: np.ndarray | None = None) -> np.ndarray:
+        """`nearest` for (B, 2) points at once, each with its acting agent's base ((B, 2) or None)."""
+        points, target = np.asarray(points, float), np.asarray(target, float)
+        best = np.linalg.norm(target - points, axis=1)
+        spread = np.linspace(-1.0, 1.0, LOOKAHEAD_DIRECTIONS)
         for base in self.bases_world:
-            if acting_base is not None and np.allclose(base, acting_base, atol=1e-6):
-                continue
-            axis = base - p
-            d = float(np.linalg.norm(axis))
-            if d <= self.reach_m:  # the box is within reach: no cone to speak of
-                continue
-            half = np.arcsin(self.reach_m / d)
-            angles = np.arctan2(axis[1], axis[0]) + np.linspace(-half, half, LOOKAHEAD_DIRECTIONS)
-            u = np.column_stack([np.cos(angles), np.sin(angles)])
-            s = np.clip(u @ (target - p), 0.0, min(self.move_m, d - self.reach_m))
-            best = min(best, float(np.min(np.linalg.norm(p + s[:, None] * u - target, axis=1))))
+            axis = base - points  # (B, 2)
+            d = np.linalg.norm(axis, axis=1)
+            usable = d > self.reach_m  # within reach there is no cone to speak of
+            if acting_bases is not None:
+                usable &= ~np.all(np.isclose(acting_bases, base, atol=1e-6), axis=1)
+            half = np.arcsin(np.clip(self.reach_m / np.maximum(d, 1e-9), 0.0, 1.0))
+            angles = np.arctan2(axis[:, 1], axis[:, 0])[:, None] + half[:, None] * spread  # (B, K)
+            u = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (B, K, 2)
+            s = np.clip(np.einsum("bkx,bx->bk", u, target - points), 0.0,
+                        np.minimum(self.move_m, d - self.reach_m)[:, None])
+            reached = np.min(np.linalg.norm(points[:, None] + s[..., None] * u - target, axis=2), axis=1)
+            best = np.where(usable, np.minimum(best, reached), best)
         return best
 
 
