@@ -53,7 +53,8 @@ One decision, for all agents at once:
    reach was left with pulls only away from a target 0.11-0.16 m off. Within the success distance a
    pull must be predicted to get nearer by more than a pixel, or none is made: there the box is
    where the task wants it, and a pull predicted to do nothing can still move it (seed 1007: at
-   0.195 m, the sixth such pull took the box to 0.23 m and the episode was lost; 7035 likewise).
+   0.195 m, the sixth such pull took the box to 0.23 m and the episode was lost; 7035 likewise). On
+   seeds 7000-7049, with step 8, this took deri-igp-gip from 48 to 49 of 50 (runs/settle7000).
 8. A pull that sets up the next (our addition). Every goal-reaching failure on seeds 7000-7049 ended
    the same way: the box between two nearly opposite agents (161-176 degrees apart as seen from it),
    the target 0.2-0.4 m to the side, outside both agents' cones of pull directions, so that no single
@@ -187,7 +188,8 @@ class Decision:
     target_world: np.ndarray
     competed_on_region: bool  # True: some candidate was predicted to reach its region and make progress
     box_estimated: bool = False  # the box was not seen: box_world is the far end of the perceived rope
-    declined: bool = False  # even the chosen candidate was predicted to move the box away: no action
+    declined: bool = False  # no action (step 7): the best predicted to move the box away, or within the
+    # success distance not predicted to get nearer
     set_up: bool = False  # the choice was made for where the next pull could take the box from there (step 8)
 
     @property
@@ -438,6 +440,7 @@ class DeRiIGP(Policy):
         T = np.asarray(p.agent.T_world_base, dtype=float)
         return (ground @ T[:3, :3].T + T[:3, 3])[:, :2]
 
+
 @dataclass(frozen=True)
 class Scores:
     rc: np.ndarray  # (B, 2) the reading each score comes from, (row, col) in the candidate's window
@@ -446,7 +449,8 @@ class Scores:
     keeps_grasp: np.ndarray  # (B,) bool
     scores: np.ndarray  # (B,) predicted box-target distance; inf: not in the running
     on_region: bool  # whether candidates competed on their in-region readings
-    declined: bool = False  # step 7: even the best score is further from the target than the box is now
+    declined: bool = False  # step 7: the best score is further than the box is now (within the success
+    # distance: not nearer)
     set_up: bool = False  # step 8: scores are the distances one more pull could reach from each prediction
 
 
