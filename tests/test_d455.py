@@ -155,7 +155,9 @@ def test_stream_that_stops_goes_through_recovery_then_a_clear_error(tmp_path):
 
 def test_warm_up_drops_the_first_second(recording):
     path, written = recording
-    settings = D455Settings(warmup_s=0.1, wait_timeout_ms=200, timeouts_before_reset=2, reconnects=0, real_time=False)
+    # a longer wait than QUICK's: with no reconnect to fall back on, 2 x 200 ms without a frame once ended
+    # this test on a loaded machine (the whole suite on 2 cores); the wait is not what it tests
+    settings = D455Settings(warmup_s=0.1, wait_timeout_ms=1000, timeouts_before_reset=2, reconnects=0, real_time=False)
     with D455Camera.from_recording(path, settings) as camera:
         first = camera.read()
         assert camera.stats.dropped_warmup == 3  # round(0.1 s x 30 fps)
@@ -170,7 +172,7 @@ def test_post_processing_filters_run_on_replayed_depth(tmp_path):
     write_recording(path, written, pace=False)
     settings = D455Settings(
         warmup_s=0.0,
-        wait_timeout_ms=200,
+        wait_timeout_ms=1000,  # no reconnect to fall back on: as in the warm-up test
         timeouts_before_reset=2,
         reconnects=0,
         real_time=False,
