@@ -153,10 +153,12 @@ def test_stream_that_stops_goes_through_recovery_then_a_clear_error(tmp_path):
     assert stats.frames <= len(written)
 
 
-def test_warm_up_drops_the_first_second(recording):
-    path, written = recording
-    # a longer wait than QUICK's: with no reconnect to fall back on, 2 x 200 ms without a frame once ended
-    # this test on a loaded machine (the whole suite on 2 cores); the wait is not what it tests
+def test_warm_up_drops_the_first_second(tmp_path):
+    # Its own, longer recording: under the whole suite's load on 2 cores the 12 frames of `recording`
+    # twice ran out before a first frame came through (3 dropped for the warm-up, the rest unpaired by
+    # the syncer, presumably); neither the length nor the wait is what this test is about.
+    path = tmp_path / "long.db3"
+    write_recording(path, synthetic_frames(40), serial="111122223333", pace=False)
     settings = D455Settings(warmup_s=0.1, wait_timeout_ms=1000, timeouts_before_reset=2, reconnects=0, real_time=False)
     with D455Camera.from_recording(path, settings) as camera:
         first = camera.read()
@@ -172,7 +174,7 @@ def test_post_processing_filters_run_on_replayed_depth(tmp_path):
     write_recording(path, written, pace=False)
     settings = D455Settings(
         warmup_s=0.0,
-        wait_timeout_ms=1000,  # no reconnect to fall back on: as in the warm-up test
+        wait_timeout_ms=1000,  # no reconnect to fall back on: room for a loaded machine
         timeouts_before_reset=2,
         reconnects=0,
         real_time=False,
