@@ -25,7 +25,7 @@ from app.primitives import execute_action
 from app.rig import Rig
 from app.settings import Settings
 from app.termination import (
-    HUMAN_KEPT_ACTING, NO_ACTION, OBJECT_OUT_OF_VIEW, STEP_LIMIT, AgentStatus, check_termination,
+    HUMAN_KEPT_ACTING, NO_ACTION, OBJECT_OUT_OF_VIEW, SETTLED, STEP_LIMIT, AgentStatus, check_termination,
 )
 from app.turn_taking import HumanKeptActing, TurnTaking
 
@@ -180,7 +180,7 @@ def run_episode(
                 break
         action = policy.decide(obs)
         if action is None:
-            reason = NO_ACTION
+            reason = SETTLED if perceived and perceived[-1] < settings.success_distance else NO_ACTION
             if (decision := policy.explain()) is not None:  # why there was none (DeRi-IGP: all predicted worse)
                 log.write({"type": "no-action", "episode_seed": seed, "step": result.steps + 1, "decision": decision})
             break

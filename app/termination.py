@@ -10,6 +10,7 @@ REACHED = "reached"
 WORSE_THAN_BEST = "worse-than-best"
 ROPES_OUT_OF_VIEW = "ropes-out-of-view"
 NO_ACTION = "no-feasible-action"
+SETTLED = "settled"  # no action, with the box already within the success distance: the policy's choice to stop
 OBJECT_OUT_OF_VIEW = "object-out-of-view"
 STEP_LIMIT = "step-limit"
 HUMAN_KEPT_ACTING = "human-kept-acting"

@@ -47,15 +47,15 @@ def test_a_fake_run_with_the_learned_policy_weighs_eleven_candidates_per_agent(t
 def test_a_run_ends_without_a_pull_predicted_only_to_do_harm(tmp_path):
     """Seed 2049 with the shipped models: after two pulls the box lies 0.16 m from the target and the
     only agent with rope in reach has pulls that DPN says drag it away (0.5 m), so none is made. If
-    the models are retrained, find another such seed with `deri eval` (reason no-feasible-action)."""
+    the models are retrained, find another such seed with `deri eval` (reason settled)."""
     env = dict(os.environ, MUJOCO_GL="egl")
     done = subprocess.run([sys.executable, "-c", "from app.cli import main; main()", "run", "--fake",
                            "--policy", "deri-igp-gip", "--seed", "2049", "--out", str(tmp_path)],
                           capture_output=True, text=True, env=env, timeout=600, cwd="/")
     assert done.returncode == 0, done.stderr
     events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
-    assert events[-1]["type"] == "episode" and events[-1]["reason"] == "no-feasible-action"
-    assert events[-1]["success"]  # the box was left where it was, within 0.2 m
+    assert events[-1]["type"] == "episode" and events[-1]["reason"] == "settled"  # no action, within 0.2 m
+    assert events[-1]["success"]  # the box was left where it was
     declined = events[-2]
     assert declined["type"] == "no-action" and declined["decision"]["declined"]
     box, target = declined["decision"]["box_world"], events[-3]["target"]
