@@ -207,7 +207,7 @@ def run_episode(
         perceived.append(float(np.linalg.norm(obs.box_world - target)))
         statuses = [AgentStatus(a.view.rope_visible, a.base_xy_world) for a in obs.agents]
         reason = check_termination(perceived, statuses, obs.box_world, target, settings.stop_distance,
-                                   settings.patience)
+                                   settings.patience, settings.increase_tolerance)
     result.reason = reason
     result.ropes_end = _ropes_world(rig, obs)
     if true_distances:

@@ -29,6 +29,9 @@ class Settings:
     stop_distance: float = 0.10
     success_distance: float = 0.20
     patience: int = 3  # steps in a row worse than the best before stopping
+    # Rule (ii) counts a distance as increased only by more than this: a box that did not move reads up
+    # to 1 cm apart between frames (median 1.4 mm, 90% within 3.4 mm over 601 such steps of runs/final-goal-*).
+    increase_tolerance: float = 0.01
     max_steps: int = 20
 
     def grasp_admitted(self, xy) -> bool:

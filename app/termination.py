@@ -29,19 +29,21 @@ def check_termination(
     target_xy: np.ndarray,
     stop_distance: float,
     patience: int,
+    tolerance: float = 0.0,
 ) -> str | None:
     """The reason the episode ends after the latest step, or None to go on.
 
     distances: the object-to-target distance before any step, then after each step.
     (i) the latest distance is below stop_distance; (ii) each of the last `patience` distances is
-    above the best one seen before it; (iii) no agent sees its rope, or some do not and the object
+    above the best one seen before it, by more than `tolerance` (the paper: "consecutively increased";
+    a perceived distance scatters a few millimetres while the box stays put); (iii) no agent sees its rope, or some do not and the object
     is already closer to every agent that still sees its rope than the target is (ropes only pull).
     """
     if distances[-1] < stop_distance:
         return REACHED
     if len(distances) > patience:
         best_before = min(distances[:-patience])
-        if all(d > best_before for d in distances[-patience:]):
+        if all(d > best_before + tolerance for d in distances[-patience:]):
             return WORSE_THAN_BEST
     seeing = [a for a in agents if a.rope_visible]
     if not seeing:

@@ -29,6 +29,15 @@ def test_stops_after_three_steps_all_worse_than_the_best():
     assert check([1.0, 0.5, 0.6, 0.5, 0.7]) is None  # equal to the best is not worse
 
 
+def test_a_box_that_stays_put_is_not_worse_for_the_scatter_of_its_perceived_distance():
+    stayed = [1.0, 0.5, 0.5015, 0.5008, 0.5031]  # millimetres of perception scatter, no move
+    assert check(stayed) == WORSE_THAN_BEST  # compared strictly, the scatter alone would end it
+    assert check_termination(stayed, [A, B], BOX, TARGET, stop_distance=0.1, patience=3, tolerance=0.01) is None
+    moved_away = [1.0, 0.5, 0.52, 0.53, 0.515]
+    assert check_termination(moved_away, [A, B], BOX, TARGET, stop_distance=0.1, patience=3, tolerance=0.01) \
+        == WORSE_THAN_BEST
+
+
 def test_stops_when_every_rope_is_out_of_view():
     assert check([1.0, 0.8], agents=(HIDDEN_A, HIDDEN_B)) == ROPES_OUT_OF_VIEW
 
