@@ -36,8 +36,9 @@ def check_termination(
     distances: the object-to-target distance before any step, then after each step.
     (i) the latest distance is below stop_distance; (ii) each of the last `patience` distances is
     above the best one seen before it, by more than `tolerance` (the paper: "consecutively increased";
-    a perceived distance scatters a few millimetres while the box stays put); (iii) no agent sees its rope, or some do not and the object
-    is already closer to every agent that still sees its rope than the target is (ropes only pull).
+    a perceived distance scatters a few millimetres while the box stays put); (iii) no agent sees its
+    rope, or some do not and the object is already closer to every agent that still sees its rope than
+    the target is (ropes only pull).
     """
     if distances[-1] < stop_distance:
         return REACHED
