@@ -487,10 +487,10 @@ def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow
                       np.where(progress, d_region, np.inf), True)
     if lookahead is not None and now >= success_distance:
         # step 8: no single pull is predicted to get nearer; one that sets up another agent's may
-        two_pulls = lookahead.nearest_all(full_world, target_world, np.array([np.asarray(T)[:2, 3] for T in T_world_base]))
-        if np.min(np.where(eligible, two_pulls, np.inf)) < lookahead.nearest(box_world, target_world) - windows[0].resolution:
-            return Scores(full_rc, full_world, in_region, keeps, np.where(eligible, two_pulls, np.inf), False,
-                          set_up=True)
+        acting = np.array([np.asarray(T)[:2, 3] for T in T_world_base])
+        two_pulls = np.where(eligible, lookahead.nearest_all(full_world, target_world, acting), np.inf)
+        if np.min(two_pulls) < lookahead.nearest(box_world, target_world) - windows[0].resolution:
+            return Scores(full_rc, full_world, in_region, keeps, two_pulls, False, set_up=True)
     scores = np.where(eligible, d_full, np.inf)
     best = int(np.argmin(scores))
     # Step 7; within the success distance only a pull predicted to get nearer is worth its risk.
