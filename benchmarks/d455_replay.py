@@ -1,14 +1,17 @@
-"""Benchmark: the D455 adapter replaying a recording through pyrealsense2's pipeline.
+"""Benchmark: the D455 adapter replaying a recording (pyrealsense2 playback, rs.align, filters).
 
 Reports, per configuration, the frames per second read() delivers, what the capture thread
 published, the frames librealsense's player lost or the adapter dropped as unpaired, and read()
 latency (how long a call waits: in real time about the time to the next frame, with real time off
-the cost of one frame through the pipeline, alignment, filters and conversion).
+the cost of one frame through playback, alignment, filters and conversion).
 
 Without --file it writes two 848 x 480 recordings of synthetic frames at 30 fps first (a few
 seconds each): one whose depth is already registered to colour (as the MuJoCo camera gives it; no
 alignment needed) and one with the D455's own depth geometry (so rs.align runs, as on the real
-camera). Run: `.venv/bin/python benchmarks/d455_replay.py [--frames N] [--file REC.db3]`.
+camera). With --rounds N it then replays a 12-frame recording N times in order (real time off,
+with and without warm-up and filters) and reports in how many rounds every frame came back: run
+it beside a loaded machine (`make test` in another shell) to see what CI sees.
+Run: `.venv/bin/python benchmarks/d455_replay.py [--frames N] [--file REC.db3] [--rounds N]`.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from rich.table import Table
 from app.errors import UserError
 from app.hardware.d455 import D455Camera, D455Settings, DepthFilters
 from app.hardware.interfaces import Frame, Intrinsics
-from app.hardware.realsense_files import write_recording
+from app.hardware.realsense_files import synthetic_frames, write_recording
 
 WIDTH, HEIGHT, FPS = 848, 480, 30
 
@@ -99,10 +102,40 @@ def replay(path: Path, settings: D455Settings) -> dict:
     }
 
 
+def in_order_rounds(folder: Path, rounds: int, console: Console) -> None:
+    """Replay one small recording `rounds` times in order; every round must give back every frame."""
+    from rich.progress import track
+
+    path = folder / "small.db3"
+    write_recording(path, synthetic_frames(12), pace=False)
+    complete, short = 0, []
+    for n in track(range(rounds), description="in-order replays", console=console):
+        warmup = 0.1 if n % 2 else 0.0  # 3 frames dropped
+        filters = DepthFilters(True, True, True) if n % 3 == 0 else DepthFilters()
+        settings = D455Settings(
+            warmup_s=warmup, wait_timeout_ms=500, timeouts_before_reset=2, reconnects=1, real_time=False, filters=filters
+        )
+        with D455Camera.from_recording(path, settings) as camera:
+            indices = []
+            while True:
+                try:
+                    indices.append(int(camera.read().rgb[0, 0, 0]) // 10)  # synthetic_frames: red = 10 x n
+                except UserError:
+                    break
+        if indices == list(range(3 if warmup else 0, 12)):
+            complete += 1
+        else:
+            short.append(f"round {n}: {indices}")
+    console.print(f"in order: every frame back in {complete} of {rounds} rounds")
+    for line in short:
+        console.print(f"  {line}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=150, help="frames per synthetic recording (30 fps)")
     parser.add_argument("--file", type=Path, help="replay this recording instead of synthetic ones")
+    parser.add_argument("--rounds", type=int, default=0, help="then replay a 12-frame recording N times in order")
     args = parser.parse_args()
     console = Console()
     base = dict(warmup_s=0.0, wait_timeout_ms=300, timeouts_before_reset=2, reconnects=1)
@@ -124,7 +157,7 @@ def main() -> None:
         for name, path in recordings.items():
             fps, seconds = recorded_fps(path)
             console.print(f"{name}: {path.name}, {seconds:.2f} s of recording, streams at {fps} fps")
-        table = Table(title=f"D455 adapter replaying {WIDTH}x{HEIGHT} recordings (pyrealsense2 pipeline)")
+        table = Table(title=f"D455 adapter replaying {WIDTH}x{HEIGHT} recordings (pyrealsense2)")
         for column in ("recording", "playback", "filters", "read", "fps", "p50 ms", "p95 ms", "unpaired"):
             table.add_column(column, justify="right" if column not in ("recording", "playback") else "left")
         for name, mode, filt, settings in cases:
@@ -136,6 +169,8 @@ def main() -> None:
             "fps: frames read() returned per second until the last one; p50/p95: read() latency;"
             " unaligned recordings go through rs.align; filters: spatial, temporal, hole filling."
         )
+        if args.rounds:
+            in_order_rounds(Path(tmp), args.rounds, console)
 
 
 if __name__ == "__main__":

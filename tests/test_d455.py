@@ -1,15 +1,14 @@
 """The D455 adapter over pyrealsense2's real pipeline, fed by recordings made with a software device.
 
 No camera and no mock: frames go through rs.software_device into rs.recorder's .db3 file, and come
-back through rs.pipeline (enable_device_from_file), rs.align and the adapter's capture thread.
-Waits are short (200 ms) so that the recovery path ends quickly; every camera is closed, which
-joins its thread with a timeout.
+back through librealsense's playback device (rs.pipeline for real time), rs.align and the adapter's
+capture thread. Waits are short (200 ms, 500 in order) so that the recovery path ends quickly;
+every camera is closed, which joins its thread with a timeout.
 
-librealsense's player can lose the first frames of a file: its pipeline drops what arrives before
-the reader, and when one sensor's player starts ahead of the other the syncer pairs the late
-stream's first frames with the other's latest; the adapter drops such unpaired sets (more than half
-a frame apart). On a busy machine that can be all but the last frame. So the tests check that what
-comes back is in order and exactly what was written, not that every frame comes back.
+A replay with real time off (IN_ORDER, as `deri run --replay` uses) must give back every recorded
+frame once, in order. A real-time replay goes through rs.pipeline like a live camera and, like one,
+may drop frames (its syncer can pair the late stream's first frames with the other's latest): those
+tests check that what comes back is in order and exactly what was written, not that all of it does.
 """
 
 from __future__ import annotations
@@ -30,8 +29,8 @@ from app.hardware.realsense_files import DEFAULT_DEPTH_UNITS, synthetic_frames, 
 pytest.importorskip("pyrealsense2")
 
 QUICK = D455Settings(warmup_s=0.0, wait_timeout_ms=200, timeouts_before_reset=2, reconnects=1)
-IN_ORDER = D455Settings(
-    warmup_s=0.0, wait_timeout_ms=200, timeouts_before_reset=2, reconnects=1, real_time=False
+IN_ORDER = D455Settings(  # a 0.5 s wait: a player thread that a loaded machine holds back is not the end
+    warmup_s=0.0, wait_timeout_ms=500, timeouts_before_reset=2, reconnects=1, real_time=False
 )
 UNIT = DEFAULT_DEPTH_UNITS
 
@@ -44,6 +43,10 @@ def assert_in_order(indices: list[int], count: int) -> None:
     assert indices, "no frame came back"
     assert indices == sorted(set(indices)), "each recorded frame once, in order"
     assert set(indices) <= set(range(count))
+
+
+def assert_every_frame(indices: list[int], count: int, first: int = 0) -> None:
+    assert indices == list(range(first, count)), "every recorded frame once, in order"
 
 
 def read_all(camera: D455Camera, limit: int = 200, pause_s: float = 0.0) -> tuple[list[Frame], UserError | None]:
@@ -79,9 +82,8 @@ def test_replay_gives_recorded_intrinsics_depth_and_colour(recording):
         assert camera.serial == "111122223333"
         frames, end = read_all(camera)
     assert all(f.timestamp == 42.0 for f in frames)  # stamped on the rig's clock
-    assert end is not None  # a non-repeating recording ends with a clear error
-    assert_in_order([frame_index(f) for f in frames], len(written))
-    assert frame_index(frames[-1]) == len(written) - 1  # the player reads to the end
+    assert end is not None and "the recording has ended" in str(end)  # a clear error, once it is read
+    assert_every_frame([frame_index(f) for f in frames], len(written))
     for got in frames:
         sent = written[frame_index(got)]
         assert got.intrinsics == sent.intrinsics  # width, height, fx, fy, cx, cy from the file
@@ -105,7 +107,7 @@ def test_replay_aligns_depth_to_colour(tmp_path):
     write_recording(path, frames, depth_intrinsics=depth, depth_to_colour_m=(-0.059, 0.0, 0.0), pace=False)
     with D455Camera.from_recording(path, IN_ORDER) as camera:
         got, _ = read_all(camera)
-    assert_in_order([frame_index(f) for f in got], len(planes))
+    assert_every_frame([frame_index(f) for f in got], len(planes))
     for frame in got:
         z = planes[frame_index(frame)]
         assert frame.intrinsics == colour
@@ -113,6 +115,15 @@ def test_replay_aligns_depth_to_colour(tmp_path):
         valid = frame.depth_m > 0
         assert valid[20:100, 40:120].all()  # the middle sees the wall
         assert np.abs(frame.depth_m[valid] - z).max() <= UNIT
+
+
+def test_in_order_replay_waits_for_a_slow_reader(tmp_path):
+    written = synthetic_frames(5)
+    path = tmp_path / "slow.db3"
+    write_recording(path, written, pace=False)
+    with D455Camera.from_recording(path, IN_ORDER) as camera:
+        frames, _ = read_all(camera, pause_s=0.6)  # longer than a wait: a live camera would move on
+    assert_every_frame([frame_index(f) for f in frames], len(written))
 
 
 def test_real_time_replay_returns_fresh_consistent_frames(tmp_path):
@@ -153,17 +164,13 @@ def test_stream_that_stops_goes_through_recovery_then_a_clear_error(tmp_path):
     assert stats.frames <= len(written)
 
 
-def test_warm_up_drops_the_first_second(tmp_path):
-    # Its own, longer recording: under the whole suite's load on 2 cores the 12 frames of `recording`
-    # twice ran out before a first frame came through (3 dropped for the warm-up, the rest unpaired by
-    # the syncer, presumably); neither the length nor the wait is what this test is about.
-    path = tmp_path / "long.db3"
-    write_recording(path, synthetic_frames(40), serial="111122223333", pace=False)
+def test_warm_up_drops_the_first_second(recording):
+    path, written = recording
     settings = D455Settings(warmup_s=0.1, wait_timeout_ms=1000, timeouts_before_reset=2, reconnects=0, real_time=False)
     with D455Camera.from_recording(path, settings) as camera:
-        first = camera.read()
+        frames, _ = read_all(camera)
         assert camera.stats.dropped_warmup == 3  # round(0.1 s x 30 fps)
-    assert frame_index(first) >= 3
+    assert_every_frame([frame_index(f) for f in frames], len(written), first=3)
 
 
 def test_post_processing_filters_run_on_replayed_depth(tmp_path):
@@ -182,7 +189,7 @@ def test_post_processing_filters_run_on_replayed_depth(tmp_path):
     )
     with D455Camera.from_recording(path, settings) as camera:
         frames, _ = read_all(camera)
-    assert_in_order([frame_index(f) for f in frames], len(written))
+    assert_every_frame([frame_index(f) for f in frames], len(written))
     last = frames[-1]
     assert last.depth_m.shape == written[-1].depth_m.shape
     assert np.all(last.depth_m[20:23, 30:33] > 0)  # hole filling filled the hole
@@ -214,9 +221,7 @@ def test_several_cameras_at_once(tmp_path):
     assert {s: c.serial for s, c in cameras.items()} == {s: s for s in paths}
     for serial, frames in written.items():
         got = results[serial]
-        indices = [frame_index(f) for f in got]
-        # Two players at once on a busy machine may lose more of their first frames: at least one.
-        assert got and indices == sorted(set(indices))
+        assert_every_frame([frame_index(f) for f in got], len(frames))
         for frame in got:
             sent = frames[frame_index(frame)]
             assert frame.intrinsics == sent.intrinsics
@@ -280,14 +285,8 @@ def test_recording_of_rendered_frames_replays_them(tmp_path, settings):
     write_recording(path, rendered, serial="000000000455", pace=False)
     with D455Camera.from_recording(path, IN_ORDER) as camera:
         got, _ = read_all(camera)
-    assert 2 <= len(got) <= 4
-    remaining = list(rendered)
-    for frame in got:
-        # Rendered frames are not numbered: find the one written, in order.
-        while remaining and not np.array_equal(remaining[0].rgb, frame.rgb):
-            remaining.pop(0)
-        assert remaining, "a replayed frame that was not recorded, or out of order"
-        sent = remaining.pop(0)
+    assert len(got) == len(rendered)
+    for frame, sent in zip(got, rendered):
         assert frame.intrinsics.width == 848 and frame.intrinsics.height == 480
         assert frame.intrinsics.fx == pytest.approx(sent.intrinsics.fx, rel=1e-6)
         assert frame.intrinsics.cx == pytest.approx(sent.intrinsics.cx, rel=1e-6)

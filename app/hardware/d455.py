@@ -21,7 +21,14 @@ librealsense facts used (https://dev.intelrealsense.com/docs/, pyrealsense2 2.59
 - `rs.align(rs.stream.color)` resamples depth onto the colour image, so the colour stream's
   intrinsics describe both. Post-processing (Intel's recommended order): depth->disparity, spatial,
   temporal, disparity->depth, hole filling; applied to the frameset before alignment.
-- A playback device with real time off delivers every frame and waits for the reader.
+- A playback device with real time off waits for its sensors' callbacks (one thread per sensor)
+  before it reads on, so a slow reader loses nothing; but it starts playing as soon as its first
+  sensor starts, and a sensor started after that loses its first frames. Through rs.pipeline, which
+  starts them one by one, that lost first frames on a loaded 2-core machine and in CI once every
+  frame of a 12-frame recording. So an in-order replay opens the playback device's sensors itself,
+  paused until all have started, and pairs depth and colour here (_InOrderPlayback): 200 of 200
+  replays beside a running test suite gave back every frame (benchmarks/d455_replay.py). Live
+  cameras and real-time replay go through rs.pipeline, which drops frames as a live camera does.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ import logging
 import queue
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from datetime import timedelta
 from pathlib import Path
@@ -153,7 +161,7 @@ class D455Camera(RGBDCamera):
             if replay is not None
             else _LiveSource(rs, serial, settings, record)
         )
-        self._pipeline = rs.pipeline(self._source.context)
+        self._stream: _PipelineStream | _InOrderPlayback | None = None
         self._stop = threading.Event()
         self._lock = threading.Condition()
         self._latest: tuple[float, Frame] | None = None  # (monotonic arrival, frame)
@@ -261,7 +269,11 @@ class D455Camera(RGBDCamera):
         in_a_row = 0  # consecutive timeouts
         tries = 0  # reset-and-reconnect tries since the last frame
         while not self._stop.is_set():
-            ok, frameset = self._pipeline.try_wait_for_frames(s.wait_timeout_ms)
+            if self._stream is None:  # the last reconnect failed: wait as for a frame that does not come
+                self._stop.wait(s.wait_timeout_ms / 1000.0)
+                ok = False
+            else:
+                ok, frameset = self._stream.try_wait_for_frames(s.wait_timeout_ms)
             if ok:
                 frame = self._convert(frameset)
                 if frame is None:
@@ -324,31 +336,25 @@ class D455Camera(RGBDCamera):
 
     def _start_pipeline(self, resume: bool = False) -> None:
         rs = self._rs
-        config = self._source.config(self.settings, self.stats)
-        self._source.before_start(self._pipeline, config)
-        profile = self._pipeline.start(config)
-        self._running = True
-        device = profile.get_device()
+        self._stream = self._source.open(self.settings, self.stats)
+        device = self._stream.device
         self._source.started(device, resume)
         self._depth_scale = device.first_depth_sensor().get_depth_scale()
-        colour = profile.get_stream(rs.stream.color).as_video_stream_profile()
+        colour = self._stream.profile(rs.stream.color)
         self._fps = colour.fps()
         i = colour.get_intrinsics()
         # Brown-Conrady distortion of the D455's colour lens is small and ignored downstream.
         self.intrinsics = Intrinsics(i.width, i.height, i.fx, i.fy, i.ppx, i.ppy)
         if not resume or self._source.warm_up_on_resume:
             self._to_drop = round(self.settings.warmup_s * self._fps)
-        depth = profile.get_stream(rs.stream.depth).as_video_stream_profile()
+        depth = self._stream.profile(rs.stream.depth)
         self._align = None if _registered(depth, colour) else rs.align(rs.stream.color)
         self._filters = self._make_filters()
 
     def _stop_pipeline(self) -> None:
-        if getattr(self, "_running", False):
-            self._running = False
-            try:
-                self._pipeline.stop()
-            except RuntimeError as exc:  # already stopped by a disconnect
-                log.debug("%s: pipeline stop: %s", self.description, exc)
+        if self._stream is not None:
+            self._stream.stop()
+            self._stream = None
         # Processing blocks keep their last frames, and frames keep their device alive; a restart
         # with those still held stalled for 10 s in librealsense's start, so let them go first.
         self._align = None
@@ -440,7 +446,7 @@ class _LiveSource:
         s = settings
         return f"{self.describe()}: could not stream depth and colour at {s.width}x{s.height}, {s.fps} fps"
 
-    def config(self, settings: D455Settings, stats: CaptureStats):
+    def open(self, settings: D455Settings, stats: CaptureStats) -> "_PipelineStream":
         rs = self.rs
         config = rs.config()
         config.enable_device(self.serial)
@@ -453,10 +459,7 @@ class _LiveSource:
             path.parent.mkdir(parents=True, exist_ok=True)
             config.enable_record_to_file(str(path))
             stats.recordings.append(str(path))
-        return config
-
-    def before_start(self, pipeline, config) -> None:
-        pass
+        return _PipelineStream(rs, self.context, config)
 
     def started(self, device, resume: bool) -> None:
         pass
@@ -525,16 +528,12 @@ class _ReplaySource:
     def start_failed(self, settings: D455Settings) -> str:
         return f"--replay {self.path}: not a RealSense recording with depth and colour"
 
-    def config(self, settings: D455Settings, stats: CaptureStats):
+    def open(self, settings: D455Settings, stats: CaptureStats) -> "_PipelineStream | _InOrderPlayback":
+        if not self.real_time:
+            return _InOrderPlayback(self.rs, self.context, self.path, stats)
         config = self.rs.config()
         config.enable_device_from_file(str(self.path), repeat_playback=False)
-        return config
-
-    def before_start(self, pipeline, config) -> None:
-        # Real time must be off before the first frame plays, or the first frames go by unread:
-        # resolving the config creates the playback device the pipeline then starts.
-        device = config.resolve(self.rs.pipeline_wrapper(pipeline)).get_device()
-        device.as_playback().set_real_time(self.real_time)
+        return _PipelineStream(self.rs, self.context, config)
 
     def started(self, device, resume: bool) -> None:
         recorded = device.get_info(self.rs.camera_info.serial_number)
@@ -542,7 +541,9 @@ class _ReplaySource:
             raise UserError(f"--replay {self.path} was recorded from camera {recorded}, not {self.serial}")
         self.serial = recorded
         self._playback = device.as_playback()
-        if resume and self._position_ns:
+        # An in-order replay reopens at the start and is_new skips what was seen: its sensor threads
+        # may be waiting on the capture thread's queue, and a seek then might wait on them for ever.
+        if resume and self._position_ns and self.real_time:
             self._playback.seek(timedelta(microseconds=self._position_ns / 1000))
 
     def stopped(self) -> None:
@@ -560,3 +561,126 @@ class _ReplaySource:
 
     def hardware_reset(self, settings: D455Settings) -> bool:
         return False  # a file has no hardware; reopening it is the reconnect
+
+
+class _PipelineStream:
+    """Framesets from rs.pipeline and its syncer: a live camera, or a recording replayed in real time."""
+
+    def __init__(self, rs, context, config):
+        self._rs = rs
+        self._pipeline = rs.pipeline(context)
+        self._profile = self._pipeline.start(config)
+        self.device = self._profile.get_device()
+
+    def profile(self, kind):
+        return self._profile.get_stream(kind).as_video_stream_profile()
+
+    def try_wait_for_frames(self, timeout_ms: int):
+        return self._pipeline.try_wait_for_frames(timeout_ms)
+
+    def stop(self) -> None:
+        try:
+            self._pipeline.stop()
+        except RuntimeError as exc:  # already stopped by a disconnect
+            log.debug("pipeline stop: %s", exc)
+
+
+class _InOrderPlayback:
+    """Every depth and colour frame of a recording, in order, paced by the reader.
+
+    The playback device plays with real time off, so it waits in our sensor callback until the
+    capture thread takes the frame (a one-slot queue). Depth and colour of one instant, no more than
+    half a frame apart as in _convert, are paired here and handed on as one rs frameset, so that
+    the filters, rs.align and the conversion are the ones a live camera's frames go through.
+    """
+
+    def __init__(self, rs, context, path: Path, stats: CaptureStats):
+        self._rs = rs
+        self._stats = stats
+        self._halted = threading.Event()
+        self._arrived: queue.Queue = queue.Queue(maxsize=1)
+        self._pending = {rs.stream.depth: deque(), rs.stream.color: deque()}
+        self._context, self._path = context, str(path)
+        self.device = context.load_device(self._path)
+        self.device.set_real_time(False)  # before any sensor starts, or the first frames play unread
+        self._profiles = {}
+        self._sensors = []
+        for sensor in self.device.query_sensors():
+            wanted = [p for p in sensor.get_stream_profiles() if p.stream_type() in self._pending]
+            wanted = [p for p in wanted if self._profiles.setdefault(p.stream_type(), p) is p]  # one per kind
+            if wanted:
+                sensor.open(wanted)
+                self._sensors.append(sensor)
+        if set(self._profiles) != set(self._pending):
+            self.stop()
+            raise UserError(f"--replay {path}: the recording lacks a depth or a colour stream")
+        self._half_frame_ms = 500.0 / self.profile(rs.stream.color).fps()
+        self._framesets = rs.frame_queue(1, keep_frames=True)
+        self._to_compose: list = []
+        self._composer = rs.processing_block(self._compose)
+        self._composer.start(self._framesets)
+        # Playback starts with the first sensor: paused until all are, or the others' first frames are lost.
+        self.device.pause()
+        for sensor in self._sensors:
+            sensor.start(self._deliver)
+        self.device.resume()
+
+    def profile(self, kind):
+        return self._profiles[kind].as_video_stream_profile()
+
+    def try_wait_for_frames(self, timeout_ms: int):
+        deadline = time.monotonic() + timeout_ms / 1000.0
+        while True:
+            pair = self._next_pair()
+            if pair is not None:
+                self._to_compose = list(pair)
+                self._composer.invoke(pair[0])
+                self._to_compose = []
+                ok, composite = self._framesets.try_wait_for_frame(timeout_ms)
+                return ok, composite.as_frameset() if ok else None
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False, None
+            try:
+                frame = self._arrived.get(timeout=min(remaining, 0.05))
+            except queue.Empty:
+                continue
+            self._pending[frame.get_profile().stream_type()].append(frame)
+
+    def stop(self) -> None:
+        self._halted.set()  # a callback waiting on the queue returns, so the sensors can stop
+        for sensor in self._sensors:
+            for step in (sensor.stop, sensor.close):
+                try:
+                    step()
+                except RuntimeError as exc:
+                    log.debug("playback sensor: %s", exc)
+        self._sensors = []
+        for frames in self._pending.values():
+            frames.clear()  # frames keep the playback device alive: let them go
+        try:
+            self._context.unload_device(self._path)  # or a reconnect cannot load the file again
+        except RuntimeError as exc:
+            log.debug("playback unload: %s", exc)
+
+    def _deliver(self, frame) -> None:
+        while not self._halted.is_set():
+            try:
+                self._arrived.put(frame, timeout=0.05)
+                return
+            except queue.Full:
+                continue
+
+    def _next_pair(self):
+        """The oldest depth and colour of one instant; a frame with no partner of its time is dropped."""
+        depths, colours = self._pending[self._rs.stream.depth], self._pending[self._rs.stream.color]
+        while depths and colours:
+            apart = depths[0].get_timestamp() - colours[0].get_timestamp()
+            if abs(apart) <= self._half_frame_ms:
+                return depths.popleft(), colours.popleft()
+            (depths if apart < 0 else colours).popleft()
+            self._stats.unpaired += 1
+        return None
+
+    def _compose(self, frame, source) -> None:
+        source.frame_ready(source.allocate_composite_frame(self._to_compose))
