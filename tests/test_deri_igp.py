@@ -310,9 +310,11 @@ def test_selection_with_lgp_is_the_plain_nearest_prediction():
 AWAY = np.array([3.0, 0.9])  # beside the box, further from the target (2.19 m) than the box is (2 m)
 
 
-def test_a_pull_predicted_only_to_move_the_box_away_is_declined():
-    assert _score([AWAY], "gip").declined
-    staying = _score([AWAY, BOX_XY], "gip")  # the box staying put: rope is moved, no harm predicted
+def test_outside_the_success_distance_the_least_harmful_pull_goes_ahead():
+    # 2 m off the target, beyond _score's success distance (0): stopping here would be a failure
+    only_away = _score([AWAY], "gip")
+    assert not only_away.declined and only_away.scores[0] == pytest.approx(np.linalg.norm(AWAY - TARGET), abs=0.01)
+    staying = _score([AWAY, BOX_XY], "gip")  # the box staying put: rope is moved, less harm predicted
     assert not staying.declined and int(np.argmin(staying.scores)) == 1
     assert not _score([AWAY, IN_REGION], "gip").declined  # progress competes
 
@@ -329,7 +331,8 @@ def test_within_the_success_distance_only_a_pull_predicted_to_get_nearer_is_made
         return score_outcomes(maps, np.stack([goal.mask] * n), [win] * n, [np.eye(4)] * n, TARGET, BOX_XY,
                               success_distance=2.5)
 
-    assert within([AWAY, BOX_XY]).declined  # 2 m off, within 2.5 m: staying put is not worth a pull
+    assert within([AWAY]).declined  # 2 m off, within 2.5 m: a pull predicted to do harm is not made
+    assert within([AWAY, BOX_XY]).declined  # nor is staying put worth a pull
     result = within([BOX_XY, nearer])
     assert not result.on_region and not result.declined and int(np.argmin(result.scores)) == 1
 

@@ -44,17 +44,16 @@ One decision, for all agents at once:
    its rope fall out of reach); there the rule took deri-igp-gip from 38 to 44 of 50 in goal-reaching
    (runs/eval-goal-v7, -v8). Before s kept only the agent's own rope it cost successes instead
    (21 against 30 of 50): DPN's predicted boxes were too poor for the rope's line through them.
-7. No pull predicted to do harm (our addition). When even the chosen candidate's predicted box is
-   further from the target than the box is now (by more than a pixel of the window), the policy
-   takes no action (Decision.declined) and the episode ends with the box where it is, instead of
-   pulling it away until rule (ii) of Section V-C ends it three steps later. A pull predicted to
-   leave the box in place still goes ahead: it brings rope into reach. In goal-reaching this took
-   deri-igp-gip from 44 to 46 of 50 and lost none (runs/eval-goal-v9): twice an agent without rope in
-   reach was left with pulls only away from a target 0.11-0.16 m off. Within the success distance a
-   pull must be predicted to get nearer by more than a pixel, or none is made: there the box is
-   where the task wants it, and a pull predicted to do nothing can still move it (seed 1007: at
-   0.195 m, the sixth such pull took the box to 0.23 m and the episode was lost; 7035 likewise). On
-   seeds 7000-7049, with step 8, this took deri-igp-gip from 48 to 49 of 50 (runs/settle7000).
+7. No pull predicted to do harm near the goal (our addition). Within the success distance a pull
+   must be predicted to bring the box nearer than it is now by more than a pixel of the window, or
+   the policy takes no action (Decision.declined) and the episode ends with the box where the task
+   wants it: a pull predicted to do nothing can still move it (seed 1007: at 0.195 m, the sixth
+   such pull took the box to 0.23 m and the episode was lost; 7035 likewise). Outside the success
+   distance the least harmful candidate goes ahead, even one predicted to take the box away: ending
+   there is a certain failure. (Declining there too, as this rule first did, cost successes: on
+   unseen seeds 9000-9099, 7 of deri-igp-gip's 9 failures were such declines after 2-8 steps, the
+   box 0.23-0.92 m off, and pulling on turned 2 of the 7 into successes.) The rule's first form took
+   deri-igp-gip from 44 to 46 of 50 (runs/eval-goal-v9), both within the success distance.
 8. A pull that sets up the next (our addition). Every goal-reaching failure on seeds 7000-7049 ended
    the same way: the box between two nearly opposite agents (161-176 degrees apart as seen from it),
    the target 0.2-0.4 m to the side, outside both agents' cones of pull directions, so that no single
@@ -188,8 +187,7 @@ class Decision:
     target_world: np.ndarray
     competed_on_region: bool  # True: some candidate was predicted to reach its region and make progress
     box_estimated: bool = False  # the box was not seen: box_world is the far end of the perceived rope
-    declined: bool = False  # no action (step 7): the best predicted to move the box away, or within the
-    # success distance not predicted to get nearer
+    declined: bool = False  # no action (step 7): within the success distance, none predicted to get nearer
     set_up: bool = False  # the choice was made for where the next pull could take the box from there (step 8)
 
     @property
@@ -449,8 +447,7 @@ class Scores:
     keeps_grasp: np.ndarray  # (B,) bool
     scores: np.ndarray  # (B,) predicted box-target distance; inf: not in the running
     on_region: bool  # whether candidates competed on their in-region readings
-    declined: bool = False  # step 7: the best score is further than the box is now (within the success
-    # distance: not nearer)
+    declined: bool = False  # step 7: within the success distance, the best score is not nearer than now
     set_up: bool = False  # step 8: scores are the distances one more pull could reach from each prediction
 
 
@@ -493,9 +490,10 @@ def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow
             return Scores(full_rc, full_world, in_region, keeps, two_pulls, False, set_up=True)
     scores = np.where(eligible, d_full, np.inf)
     best = int(np.argmin(scores))
-    # Step 7; within the success distance only a pull predicted to get nearer is worth its risk.
-    allowed = now - windows[best].resolution if now < success_distance else now + windows[best].resolution
-    return Scores(full_rc, full_world, in_region, keeps, scores, False, declined=bool(scores[best] > allowed))
+    # Step 7: within the success distance only a pull predicted to get nearer is worth its risk; outside
+    # it the least harmful pull goes ahead, since ending there is a certain failure.
+    declined = now < success_distance and bool(scores[best] > now - windows[best].resolution)
+    return Scores(full_rc, full_world, in_region, keeps, scores, False, declined=declined)
 
 
 @dataclass(frozen=True)
