@@ -26,8 +26,8 @@ librealsense facts used (https://dev.intelrealsense.com/docs/, pyrealsense2 2.59
   sensor starts, and a sensor started after that loses its first frames. Through rs.pipeline, which
   starts them one by one, that lost first frames on a loaded 2-core machine and in CI once every
   frame of a 12-frame recording. So an in-order replay opens the playback device's sensors itself,
-  paused until all have started, and pairs depth and colour here (_InOrderPlayback): 200 of 200
-  replays beside a running test suite gave back every frame (benchmarks/d455_replay.py). Live
+  paused until all have started, and pairs depth and colour here (_InOrderPlayback): 100 of 100
+  replays beside a running `make test` gave back every frame (benchmarks/d455_replay.py --rounds). Live
   cameras and real-time replay go through rs.pipeline, which drops frames as a live camera does.
 """
 
