@@ -29,7 +29,7 @@ from rich.table import Table
 from app.errors import UserError
 from app.hardware.d455 import D455Camera, D455Settings, DepthFilters
 from app.hardware.interfaces import Frame, Intrinsics
-from app.hardware.realsense_files import synthetic_frames, write_recording
+from app.hardware.realsense_files import synthetic_frame_index, synthetic_frames, write_recording
 
 WIDTH, HEIGHT, FPS = 848, 480, 30
 
@@ -119,7 +119,7 @@ def in_order_rounds(folder: Path, rounds: int, console: Console) -> None:
             indices = []
             while True:
                 try:
-                    indices.append(int(camera.read().rgb[0, 0, 0]) // 10)  # synthetic_frames: red = 10 x n
+                    indices.append(synthetic_frame_index(camera.read()))
                 except UserError:
                     break
         if indices == list(range(3 if warmup else 0, 12)):

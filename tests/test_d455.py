@@ -24,7 +24,7 @@ import pytest
 from app.errors import UserError
 from app.hardware.d455 import D455Camera, D455Settings, DepthFilters, choose_serial
 from app.hardware.interfaces import Clock, Frame, Intrinsics
-from app.hardware.realsense_files import DEFAULT_DEPTH_UNITS, synthetic_frames, write_recording
+from app.hardware.realsense_files import DEFAULT_DEPTH_UNITS, synthetic_frame_index, synthetic_frames, write_recording
 
 pytest.importorskip("pyrealsense2")
 
@@ -33,10 +33,6 @@ IN_ORDER = D455Settings(  # a 0.5 s wait: a player thread that a loaded machine 
     warmup_s=0.0, wait_timeout_ms=500, timeouts_before_reset=2, reconnects=1, real_time=False
 )
 UNIT = DEFAULT_DEPTH_UNITS
-
-
-def frame_index(frame: Frame) -> int:
-    return int(frame.rgb[0, 0, 0]) // 10  # synthetic_frames: red = 10 x frame number
 
 
 def assert_in_order(indices: list[int], count: int) -> None:
@@ -83,9 +79,9 @@ def test_replay_gives_recorded_intrinsics_depth_and_colour(recording):
         frames, end = read_all(camera)
     assert all(f.timestamp == 42.0 for f in frames)  # stamped on the rig's clock
     assert end is not None and "the recording has ended" in str(end)  # a clear error, once it is read
-    assert_every_frame([frame_index(f) for f in frames], len(written))
+    assert_every_frame([synthetic_frame_index(f) for f in frames], len(written))
     for got in frames:
-        sent = written[frame_index(got)]
+        sent = written[synthetic_frame_index(got)]
         assert got.intrinsics == sent.intrinsics  # width, height, fx, fy, cx, cy from the file
         assert got.depth_m.dtype == np.float32 and got.depth_m.shape == sent.depth_m.shape
         assert np.abs(got.depth_m - sent.depth_m).max() <= UNIT  # metres, within one depth unit
@@ -107,9 +103,9 @@ def test_replay_aligns_depth_to_colour(tmp_path):
     write_recording(path, frames, depth_intrinsics=depth, depth_to_colour_m=(-0.059, 0.0, 0.0), pace=False)
     with D455Camera.from_recording(path, IN_ORDER) as camera:
         got, _ = read_all(camera)
-    assert_every_frame([frame_index(f) for f in got], len(planes))
+    assert_every_frame([synthetic_frame_index(f) for f in got], len(planes))
     for frame in got:
-        z = planes[frame_index(frame)]
+        z = planes[synthetic_frame_index(frame)]
         assert frame.intrinsics == colour
         assert frame.depth_m.shape == (120, 160)  # resampled onto the colour image
         valid = frame.depth_m > 0
@@ -123,7 +119,7 @@ def test_in_order_replay_waits_for_a_slow_reader(tmp_path):
     write_recording(path, written, pace=False)
     with D455Camera.from_recording(path, IN_ORDER) as camera:
         frames, _ = read_all(camera, pause_s=0.6)  # longer than a wait: a live camera would move on
-    assert_every_frame([frame_index(f) for f in frames], len(written))
+    assert_every_frame([synthetic_frame_index(f) for f in frames], len(written))
 
 
 def test_real_time_replay_returns_fresh_consistent_frames(tmp_path):
@@ -132,11 +128,11 @@ def test_real_time_replay_returns_fresh_consistent_frames(tmp_path):
     write_recording(path, written, pace=True)  # 1 s at 30 fps, stamped as a live camera would be
     with D455Camera.from_recording(path, QUICK) as camera:
         frames, _ = read_all(camera, limit=5)
-    indices = [frame_index(f) for f in frames]
+    indices = [synthetic_frame_index(f) for f in frames]
     assert len(indices) >= 2
     assert indices == sorted(set(indices))  # each read gets a newer frame, never one seen before
     for frame in frames:  # depth and colour of one read come from the same recorded frame
-        sent = written[frame_index(frame)]
+        sent = written[synthetic_frame_index(frame)]
         assert np.abs(frame.depth_m - sent.depth_m).max() <= UNIT
 
 
@@ -155,7 +151,7 @@ def test_stream_that_stops_goes_through_recovery_then_a_clear_error(tmp_path):
     assert not camera._thread.is_alive()
     assert error is not None, "the end of the recording must end read() with a UserError"
     assert path.name in str(error) and "reconnect" in str(error)
-    assert 1 <= len(frames) and all(0 <= frame_index(f) < len(written) for f in frames)
+    assert 1 <= len(frames) and all(0 <= synthetic_frame_index(f) < len(written) for f in frames)
     stats = camera.stats
     # Each round of consecutive timeouts led to a reconnect, until the tries ran out.
     assert stats.reconnects == settings.reconnects
@@ -170,7 +166,7 @@ def test_warm_up_drops_the_first_second(recording):
     with D455Camera.from_recording(path, settings) as camera:
         frames, _ = read_all(camera)
         assert camera.stats.dropped_warmup == 3  # round(0.1 s x 30 fps)
-    assert_every_frame([frame_index(f) for f in frames], len(written), first=3)
+    assert_every_frame([synthetic_frame_index(f) for f in frames], len(written), first=3)
 
 
 def test_post_processing_filters_run_on_replayed_depth(tmp_path):
@@ -189,7 +185,7 @@ def test_post_processing_filters_run_on_replayed_depth(tmp_path):
     )
     with D455Camera.from_recording(path, settings) as camera:
         frames, _ = read_all(camera)
-    assert_every_frame([frame_index(f) for f in frames], len(written))
+    assert_every_frame([synthetic_frame_index(f) for f in frames], len(written))
     last = frames[-1]
     assert last.depth_m.shape == written[-1].depth_m.shape
     assert np.all(last.depth_m[20:23, 30:33] > 0)  # hole filling filled the hole
@@ -221,9 +217,9 @@ def test_several_cameras_at_once(tmp_path):
     assert {s: c.serial for s, c in cameras.items()} == {s: s for s in paths}
     for serial, frames in written.items():
         got = results[serial]
-        assert_every_frame([frame_index(f) for f in got], len(frames))
+        assert_every_frame([synthetic_frame_index(f) for f in got], len(frames))
         for frame in got:
-            sent = frames[frame_index(frame)]
+            sent = frames[synthetic_frame_index(frame)]
             assert frame.intrinsics == sent.intrinsics
             assert np.abs(frame.depth_m - sent.depth_m).max() <= UNIT
 

@@ -148,6 +148,11 @@ def synthetic_frames(
     return frames
 
 
+def synthetic_frame_index(frame: Frame) -> int:
+    """Which of `synthetic_frames` this is, read from its colour (frames 0-25: red wraps after)."""
+    return int(frame.rgb[0, 0, 0]) // 10
+
+
 def _chain(first: Frame, rest: Iterable[Frame]):
     yield first
     yield from rest
