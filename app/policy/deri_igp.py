@@ -205,6 +205,9 @@ class Decision:
     def dropped(self) -> int:
         return sum(a.dropped for a in self.agents)
 
+    def _first_of(self, agent: int) -> AgentDecision:
+        return next(a for a in self.agents if a.agent == agent)
+
     def summary(self) -> dict:
         """A JSON line for the event log."""
         best = self.candidates[self.chosen]
@@ -221,7 +224,8 @@ class Decision:
             "declined": self.declined,
             "set_up": self.set_up,
             "furthest_grasps": self.furthest_grasps,
-            "subgoals_base": [a.subgoal.point.tolist() for a in self.agents],
+            "subgoals_base": [a.subgoal.point.tolist() for a in self.agents if a is self._first_of(a.agent)],
+            "grasps": len(self.agents),  # one per agent, and with furthest_grasps a second for some
             "scores": [_finite(c.score) for c in self.candidates],
         }
 
