@@ -247,6 +247,12 @@ def test_unseen_distant_box_is_sought_at_the_far_end_of_the_rope(models_dir, set
     assert bearing > np.cos(np.radians(5))
     assert 0.75 * np.linalg.norm(true_box) < np.linalg.norm(decision.box_world) < np.linalg.norm(true_box) + 0.2
     assert len(decision.candidates) == M + 1
+    # stuck (every box predicted to stay put) while the box is a guess: no second grasp (step 9)
+    size = MapConfig().size
+    policy.models.outcome_maps = Outcomes(policy.models.outcome_maps, (size // 2, size - 1))
+    assert policy.decide(obs) is not None
+    stuck = policy.last_decision
+    assert not stuck.competed_on_region and not stuck.furthest_grasps and len(stuck.candidates) == M + 1
 
 
 def test_registry_builds_the_learned_methods(models_dir, settings):

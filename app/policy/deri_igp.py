@@ -65,8 +65,8 @@ One decision, for all agents at once:
    beats what one pull from where the box is could reach by more than a pixel, the best is executed
    (Decision.set_up). Not within the success distance, where step 7 already ends the episode. On seeds
    7000-7049 this took deri-igp-gip from 42 to 48 of 50 (runs/base7000, runs/look2-7000).
-9. A second grasp when stuck (our addition; not for rg, whose grasps stay random, nor DeRi-Bot). When
-   no candidate is predicted to make progress (step 5's fallback or step 8's set-up), each agent also
+9. A second grasp when stuck (our addition; not for rg, whose grasps stay random, nor DeRi-Bot, nor
+   while the box is unseen and its position a guess). When no candidate is predicted to make progress (step 5's fallback or step 8's set-up), each agent also
    grasps its allowed rope cell furthest from its base (TDA's grasp: it takes up the most slack), PPN
    and the m samples give its pulls, DPN predicts them in a second batch, and steps 5 to 8 choose among
    the candidates of both grasps. Why: of deri-igp-gip's 13 failures on seeds 10000-10099, 7 ended in
@@ -74,7 +74,9 @@ One decision, for all agents at once:
    whose follow-up came no nearer. Measured: 87 -> 88 of 100 there (4 gained, all of them set-up runs,
    not the slack runs it aimed at; 3 lost) and, on seeds 11000-11099 never used before, 86 -> 89
    (3 gained, none lost; runs/extra-10000, runs/head-11000, runs/step9-11000). 7 against 3 over 200
-   episodes: a small gain, not one that 200 episodes prove.
+   episodes: a small gain, not one that 200 episodes prove. Applied while the box was unseen too, it
+   cost distant acquisition one of its 10 (runs/step9-distant: episode 8, where its candidates were
+   not chosen but its samples changed every later draw, ended with the rope out of reach).
 
 DeRi-Bot (grasp None): each gripper already holds its rope's end; there is no GPN. The held end (the
 tool centre point) is the pull's start and, drawn into s, the grasp pixel PPN and DPN see; the same
@@ -285,7 +287,7 @@ class DeRiIGP(Policy):
         maps = self._outcomes(rows)
         candidates, result = self._score(rows, maps, obs)
         second = []
-        if self.options.grasp == "gpn" and not result.on_region and not result.declined:
+        if self.options.grasp == "gpn" and not estimated and not result.on_region and not result.declined:
             # step 9: stuck; every agent's furthest rope point proposes pulls too, and all compete again
             second = [q for q in (self._furthest_grasp(p) for p in prepared) if q is not None]
             if second:
