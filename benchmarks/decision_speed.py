@@ -2,10 +2,7 @@
 
 A decision here is what happens between the cameras' frames and the action: perception of both
 frames (observe(): perceive + the full-resolution labels), then the policy (subgoal, maps, GPN for both
-agents, PPN for both, m = 10 samples each and 22 DPN evaluations in one batch, selection). Where no
-candidate is predicted to make progress, step 9 of app/policy/deri_igp.py adds a second grasp per agent
-(44 candidates, a second PPN and DPN batch); this scene gives both kinds, and each is reported apart.
-Rendering
+agents, PPN for both, m = 10 samples each and 22 DPN evaluations in one batch, selection). Rendering
 the fake cameras is not part of it: the frames are read once and replayed. Weights do not change the
 cost, so without shipped models (models/cpu) randomly initialised cpu-preset ones are used.
 The nets run where the policy runs them: onnxruntime where the models have their .onnx files, else
@@ -62,14 +59,13 @@ class Timed:
         return out
 
 
-def measure(rig, settings, policy, repeats: int) -> dict[int, dict[str, list[float]]]:
-    """Timings (ms) per decision, grouped by the number of candidates the decision weighed."""
+def measure(rig, settings, policy, repeats: int) -> dict[str, list[float]]:
     thresholds = ColourThresholds()
     nets = {name: Timed(getattr(policy.models, name))
             for name in ("grasp_probabilities", "pull_points", "outcome_maps")}
     for name, timed in nets.items():
         setattr(policy.models, name, timed)
-    out: dict[int, dict[str, list[float]]] = {}
+    out = {k: [] for k in ("total", "cpu", "perception", "policy", "gpn", "ppn", "dpn", "rest")}
     for i in range(repeats + 3):  # 3 warm-up decisions
         for timed in nets.values():
             timed.seconds = 0.0
@@ -78,16 +74,14 @@ def measure(rig, settings, policy, repeats: int) -> dict[int, dict[str, list[flo
         t1 = time.perf_counter()
         action = policy.decide(obs)
         c2, t2 = time.process_time(), time.perf_counter()
-        candidates = len(policy.last_decision.candidates) if action is not None else 0
-        if candidates not in (22, 44):
+        if action is None or len(policy.last_decision.candidates) != 22:
             raise SystemExit("the benchmark scene must give both agents a full set of candidates")
         if i < 3:
             continue
-        times = out.setdefault(candidates, {k: [] for k in ("total", "cpu", "perception", "policy", "gpn", "ppn", "dpn", "rest")})
         gpn, ppn, dpn = (nets[n].seconds for n in ("grasp_probabilities", "pull_points", "outcome_maps"))
         for key, value in (("total", t2 - t0), ("cpu", c2 - c0), ("perception", t1 - t0), ("policy", t2 - t1), ("gpn", gpn),
                            ("ppn", ppn), ("dpn", dpn), ("rest", t2 - t1 - gpn - ppn - dpn)):
-            times[key].append(1000 * value)
+            out[key].append(1000 * value)
     return out
 
 
@@ -123,8 +117,8 @@ def main() -> None:
                 retreat(agent.arm, settings)
             for agent in rig.agents:
                 agent.camera = FrameReplay(agent.camera.read())
-            table = Table(title=f"one {args.method} decision, two agents (ms)")
-            for column in ("threads", "nets run in", "candidates", "decisions", "median total", "p90 total", "CPU time", "perception", "policy", "GPN",
+            table = Table(title=f"one {args.method} decision, two agents, 22 DPN candidates (ms)")
+            for column in ("threads", "nets run in", "median total", "p90 total", "CPU time", "perception", "policy", "GPN",
                            "PPN", "DPN", "maps, subgoal, sampling, selection"):
                 table.add_column(column, justify="right")
             default_threads = torch.get_num_threads()
@@ -136,13 +130,11 @@ def main() -> None:
                 else:
                     policy.models = load_models(models, threads=threads)
                 runtimes = ", ".join(sorted({policy.models.runtime(net) for net in ("gpn", "ppn", "dpn")}))
-                for candidates, t in sorted(measure(rig, settings, policy, args.repeats).items()):
-                    med = {k: statistics.median(v) for k, v in t.items()}
-                    table.add_row(str(threads), runtimes, str(candidates), str(len(t["total"])), f"{med['total']:.1f}",
-                                  f"{np.percentile(t['total'], 90):.1f}",
-                                  *(f"{med[k]:.1f}" for k in ("cpu", "perception", "policy", "gpn", "ppn", "dpn", "rest")))
-                    console.print(f"decision_ms_median threads={threads} candidates={candidates}: "
-                                  f"{med['total']:.1f} wall, {med['cpu']:.1f} CPU")
+                t = measure(rig, settings, policy, args.repeats)
+                med = {k: statistics.median(v) for k, v in t.items()}
+                table.add_row(str(threads), runtimes, f"{med['total']:.1f}", f"{np.percentile(t['total'], 90):.1f}",
+                              *(f"{med[k]:.1f}" for k in ("cpu", "perception", "policy", "gpn", "ppn", "dpn", "rest")))
+                console.print(f"decision_ms_median threads={threads}: {med['total']:.1f} wall, {med['cpu']:.1f} CPU")
             torch.set_num_threads(default_threads)
         finally:
             for agent, camera in zip(rig.agents, cameras):

@@ -85,13 +85,11 @@ def test_gip_returns_a_feasible_action_on_reachable_rope(models_dir, observation
     action = policy.decide(observation)
     decision = policy.last_decision
     assert action is not None and decision is not None
-    n = 2  # both agents see reachable rope in this scene
-    # every candidate in ONE DPN batch, and, where none is predicted to make progress, one more for
-    # step 9's furthest grasps (with untrained nets that depends on their guesses)
-    second = len(decision.agents) - n if decision.furthest_grasps else 0
-    assert spies["outcome_maps"].batches == [n * (M + 1)] + ([second * (M + 1)] if second else [])
-    assert spies["grasp_probabilities"].batches == [n] and spies["pull_points"].batches == [n] + ([second] if second else [])
-    assert len(decision.candidates) == (n + second) * (M + 1) and decision.dropped == 0
+    n = len(decision.agents)
+    assert n == 2  # both agents see reachable rope in this scene
+    assert spies["outcome_maps"].batches == [n * (M + 1)]  # every candidate in ONE DPN batch
+    assert spies["grasp_probabilities"].batches == [n] and spies["pull_points"].batches == [n]
+    assert len(decision.candidates) == n * (M + 1) and decision.dropped == 0
     mine = decision.agents[[a.agent for a in decision.agents].index(action.agent)]
     r, c = mine.grasp_pixel
     assert mine.maps.reach[r, c] == 1
@@ -108,7 +106,7 @@ def test_gip_returns_a_feasible_action_on_reachable_rope(models_dir, observation
     best = decision.candidates[decision.chosen]
     assert best.score == pytest.approx(np.linalg.norm(best.predicted_world - observation.target_world))
     np.testing.assert_allclose(action.pull_path[0], best.pull_base)
-    assert policy.explain()["candidates"] == (n + second) * (M + 1)
+    assert policy.explain()["candidates"] == n * (M + 1)
 
 
 def _hand_prediction(outcome: np.ndarray) -> np.ndarray:
@@ -154,9 +152,8 @@ def test_no_sampling_scores_one_candidate_per_agent(models_dir, observation, set
     spies = spied(policy)
     action = policy.decide(observation)
     assert action is not None
-    decision = policy.last_decision
-    assert spies["outcome_maps"].batches == [2] + ([len(decision.agents) - 2] if decision.furthest_grasps else [])
-    assert len(decision.candidates) == len(decision.agents) and all(c.proposed for c in decision.candidates)
+    assert spies["outcome_maps"].batches == [2]
+    assert all(c.proposed for c in policy.last_decision.candidates)
 
 
 def test_random_grasp_ignores_gpn(models_dir, observation, settings):
@@ -247,12 +244,6 @@ def test_unseen_distant_box_is_sought_at_the_far_end_of_the_rope(models_dir, set
     assert bearing > np.cos(np.radians(5))
     assert 0.75 * np.linalg.norm(true_box) < np.linalg.norm(decision.box_world) < np.linalg.norm(true_box) + 0.2
     assert len(decision.candidates) == M + 1
-    # stuck (every box predicted to stay put) while the box is a guess: no second grasp (step 9)
-    size = MapConfig().size
-    policy.models.outcome_maps = Outcomes(policy.models.outcome_maps, (size // 2, size - 1))
-    assert policy.decide(obs) is not None
-    stuck = policy.last_decision
-    assert not stuck.competed_on_region and not stuck.furthest_grasps and len(stuck.candidates) == M + 1
 
 
 def test_registry_builds_the_learned_methods(models_dir, settings):
@@ -463,72 +454,3 @@ def test_the_chosen_pull_keeps_a_next_grasp(models_dir, observation, settings):
     assert decision.candidates[decision.chosen].keeps_grasp
     assert all(np.isinf(c.score) for c in decision.candidates if not c.keeps_grasp)
     assert decision.summary()["stranding"] == keeps.count(False)
-
-
-class Outcomes:
-    """Runs the real DPN on each batch, then hands back maps that put every box at one window pixel:
-    what the selection makes of a prediction is tested here, not the untrained net's guess."""
-
-    def __init__(self, call, pixel):
-        self.call, self.pixel, self.batches = call, pixel, []
-
-    def __call__(self, batch):
-        real = self.call(batch)
-        self.batches.append(int(batch.shape[0]))
-        maps = np.zeros_like(real)
-        maps[:, int(self.pixel[0]), int(self.pixel[1])] = 1.0
-        return maps
-
-
-def furthest_allowed_distance(agent_decision, observation, policy) -> float:
-    from app.perception.maps import cell_ground_points
-
-    agent = observation.agents[agent_decision.agent]
-    ground = cell_ground_points(agent.frame.intrinsics, agent.calibration, MapConfig().size)
-    band = policy._grasp_band(agent)
-    cells = np.argwhere((agent_decision.maps.reach == 1) & band)
-    return float(np.max(np.linalg.norm(ground[cells[:, 0], cells[:, 1], :2], axis=1))), ground
-
-
-def test_stuck_the_agents_furthest_rope_points_propose_pulls_too(models_dir, observation, settings):
-    policy = make_policy("deri-igp-gip", settings, models_dir, seed=3)
-    size = MapConfig().size
-    outcomes = Outcomes(policy.models.outcome_maps, (size // 2, size - 1))  # every box stays put
-    policy.models.outcome_maps = outcomes
-    box = np.asarray(observation.box_world, dtype=float)
-    action = policy.decide(replace(observation, target_world=box + np.array([0.0, 1.0])))  # 1 m off
-    decision = policy.last_decision
-    assert action is not None and not decision.competed_on_region and decision.furthest_grasps
-    first, second = decision.agents[:2], decision.agents[2:]
-    assert 1 <= len(second) <= 2 and outcomes.batches == [2 * (M + 1), len(second) * (M + 1)]
-    assert len(decision.candidates) == (2 + len(second)) * (M + 1)
-    for a in second:
-        drawn = next(f for f in first if f.agent == a.agent)
-        assert not np.array_equal(a.grasp_pixel, drawn.grasp_pixel)
-        furthest, ground = furthest_allowed_distance(a, observation, policy)
-        r, c = a.grasp_pixel
-        assert np.linalg.norm(ground[r, c, :2]) == pytest.approx(furthest)  # no allowed cell lies further out
-        mine = [k for k in decision.candidates if k.agent == a.agent and np.array_equal(k.grasp_pixel, a.grasp_pixel)]
-        assert len(mine) == M + 1 and all(settings.workspace.contains(k.grasp_base) for k in mine)
-    # all candidates of both grasps competed: the chosen one is the least of every score
-    assert decision.chosen == int(np.argmin([k.score for k in decision.candidates]))
-    assert policy.explain()["furthest_grasps"]
-    # the random-grasp ablation keeps its grasps random
-    random_grasp = make_policy("deri-igp-rg", settings, models_dir, seed=3)
-    random_grasp.models.outcome_maps = Outcomes(random_grasp.models.outcome_maps, (size // 2, size - 1))
-    assert random_grasp.decide(replace(observation, target_world=box + np.array([0.0, 1.0]))) is not None
-    assert not random_grasp.last_decision.furthest_grasps and len(random_grasp.last_decision.agents) == 2
-
-
-def test_predicted_progress_needs_no_second_grasp(models_dir, observation, settings):
-    policy = make_policy("deri-igp-lgp", settings, models_dir, seed=3)
-    size = MapConfig().size
-    outcomes = Outcomes(policy.models.outcome_maps, (size // 2, size - 11))  # every box 10 pixels nearer its agent
-    policy.models.outcome_maps = outcomes
-    box = np.asarray(observation.box_world, dtype=float)
-    towards = observation.agents[0].base_xy_world - box
-    target = box + 0.8 * towards / np.linalg.norm(towards)  # on the way to agent 0
-    assert policy.decide(replace(observation, target_world=target)) is not None
-    decision = policy.last_decision
-    assert decision.competed_on_region and not decision.furthest_grasps
-    assert outcomes.batches == [2 * (M + 1)] and len(decision.agents) == 2

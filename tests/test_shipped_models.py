@@ -7,7 +7,6 @@ import sys
 
 import torch
 
-from app.perception.maps import MapConfig
 from app.policy.checkpoints import load_models
 from app.policy.deri_igp import make_policy
 from app.policy.registry import DEFAULT_MODELS
@@ -25,7 +24,7 @@ def test_the_shipped_checkpoints_load_with_their_preset_and_report():
     assert {models.runtime(net) for net in ("gpn", "ppn", "dpn")} == {"onnxruntime"}
 
 
-def test_a_fake_run_with_the_learned_policy_weighs_eleven_candidates_per_grasp(tmp_path):
+def test_a_fake_run_with_the_learned_policy_weighs_eleven_candidates_per_agent(tmp_path):
     env = dict(os.environ, MUJOCO_GL="egl")
     done = subprocess.run([sys.executable, "-c", "from app.cli import main; main()", "run", "--fake",
                            "--policy", "deri-igp-gip", "--seed", "3", "--max-steps", "4", "--out", str(tmp_path)],
@@ -38,10 +37,7 @@ def test_a_fake_run_with_the_learned_policy_weighs_eleven_candidates_per_grasp(t
         assert decision["method"] == "deri-igp-gip"
         agents = len(decision["subgoals_base"])  # the agents with a reachable rope this step
         assert 1 <= agents <= 2
-        # per grasp PPN's pull + 10 samples; a second grasp per agent at most, only when stuck (step 9)
-        grasps = decision["grasps"]
-        assert grasps == agents or (decision["furthest_grasps"] and agents < grasps <= 2 * agents)
-        assert decision["candidates"] + decision["dropped"] == 11 * grasps
+        assert decision["candidates"] + decision["dropped"] == 11 * agents  # PPN's pull + 10 samples each
         assert decision["chosen"]["agent"] == step["agent"]
     pngs = sorted((tmp_path / "decisions").glob("episode_0003_step_*.png"))  # what each decision weighed
     assert [p.name for p in pngs] == [f"episode_0003_step_{s['step']:02d}.png" for s in steps]
@@ -49,10 +45,9 @@ def test_a_fake_run_with_the_learned_policy_weighs_eleven_candidates_per_grasp(t
 
 
 def test_a_run_ends_without_a_pull_predicted_only_to_do_harm(tmp_path):
-    """Seed 2049 with the shipped models: the pulls bring the box within 0.2 m of the target (0.14 m)
-    and none of the next is predicted to bring it nearer by more than a pixel of the S-RPM window, so
-    none is made (step 7). If the models or the policy's rules change, find another such seed with
-    `deri eval` (reason settled)."""
+    """Seed 2049 with the shipped models: after two pulls the box lies 0.16 m from the target and the
+    only agent with rope in reach has pulls that DPN says drag it away (0.5 m), so none is made. If
+    the models are retrained, find another such seed with `deri eval` (reason settled)."""
     env = dict(os.environ, MUJOCO_GL="egl")
     done = subprocess.run([sys.executable, "-c", "from app.cli import main; main()", "run", "--fake",
                            "--policy", "deri-igp-gip", "--seed", "2049", "--out", str(tmp_path)],
@@ -65,9 +60,7 @@ def test_a_run_ends_without_a_pull_predicted_only_to_do_harm(tmp_path):
     assert declined["type"] == "no-action" and declined["decision"]["declined"]
     box, target = declined["decision"]["box_world"], events[-3]["target"]
     now = ((box[0] - target[0]) ** 2 + (box[1] - target[1]) ** 2) ** 0.5
-    assert now < 0.2
-    pixel = MapConfig().srpm_window_m / MapConfig().size
-    assert declined["decision"]["chosen"]["score"] > now - pixel  # not even its best pull predicted real progress
+    assert declined["decision"]["chosen"]["score"] > now  # even its best pull was predicted to do harm
 
 
 def test_the_learned_policy_gives_onnxruntime_the_threads_it_may_use_and_torch_one(monkeypatch):

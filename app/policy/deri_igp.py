@@ -65,18 +65,6 @@ One decision, for all agents at once:
    beats what one pull from where the box is could reach by more than a pixel, the best is executed
    (Decision.set_up). Not within the success distance, where step 7 already ends the episode. On seeds
    7000-7049 this took deri-igp-gip from 42 to 48 of 50 (runs/base7000, runs/look2-7000).
-9. A second grasp when stuck (our addition; not for rg, whose grasps stay random, nor DeRi-Bot, nor
-   while the box is unseen and its position a guess). When no candidate is predicted to make progress (step 5's fallback or step 8's set-up), each agent also
-   grasps its allowed rope cell furthest from its base (TDA's grasp: it takes up the most slack), PPN
-   and the m samples give its pulls, DPN predicts them in a second batch, and steps 5 to 8 choose among
-   the candidates of both grasps. Why: of deri-igp-gip's 13 failures on seeds 10000-10099, 7 ended in
-   runs of pulls predicted to move the box 3-4 cm (a slack rope takes them up), the other 6 in set-ups
-   whose follow-up came no nearer. Measured: 87 -> 88 of 100 there (4 gained, all of them set-up runs,
-   not the slack runs it aimed at; 3 lost) and, on seeds 11000-11099 never used before, 86 -> 89
-   (3 gained, none lost; runs/extra-10000, runs/head-11000, runs/step9-11000). 7 against 3 over 200
-   episodes: a small gain, not one that 200 episodes prove. Applied while the box was unseen too, it
-   cost distant acquisition one of its 10 (runs/step9-distant: episode 8, where its candidates were
-   not chosen but its samples changed every later draw, ended with the rope out of reach).
 
 DeRi-Bot (grasp None): each gripper already holds its rope's end; there is no GPN. The held end (the
 tool centre point) is the pull's start and, drawn into s, the grasp pixel PPN and DPN see; the same
@@ -201,14 +189,10 @@ class Decision:
     box_estimated: bool = False  # the box was not seen: box_world is the far end of the perceived rope
     declined: bool = False  # no action (step 7): within the success distance, none predicted to get nearer
     set_up: bool = False  # the choice was made for where the next pull could take the box from there (step 8)
-    furthest_grasps: bool = False  # step 9 added candidates from each agent's furthest reachable rope point
 
     @property
     def dropped(self) -> int:
         return sum(a.dropped for a in self.agents)
-
-    def _first_of(self, agent: int) -> AgentDecision:
-        return next(a for a in self.agents if a.agent == agent)
 
     def summary(self) -> dict:
         """A JSON line for the event log."""
@@ -225,9 +209,7 @@ class Decision:
             "box_estimated": self.box_estimated,
             "declined": self.declined,
             "set_up": self.set_up,
-            "furthest_grasps": self.furthest_grasps,
-            "subgoals_base": [a.subgoal.point.tolist() for a in self.agents if a is self._first_of(a.agent)],
-            "grasps": len(self.agents),  # one per agent, and with furthest_grasps a second for some
+            "subgoals_base": [a.subgoal.point.tolist() for a in self.agents],
             "scores": [_finite(c.score) for c in self.candidates],
         }
 
@@ -281,32 +263,6 @@ class DeRiIGP(Policy):
         prepared = [p for p in prepared if p.grasp_pixel is not None]
         if not prepared:
             return None
-        rows, agents = self._pull_rows(prepared)
-        if not rows:
-            return None
-        maps = self._outcomes(rows)
-        candidates, result = self._score(rows, maps, obs)
-        second = []
-        if self.options.grasp == "gpn" and not estimated and not result.on_region and not result.declined:
-            # step 9: stuck; every agent's furthest rope point proposes pulls too, and all compete again
-            second = [q for q in (self._furthest_grasp(p) for p in prepared) if q is not None]
-            if second:
-                more_rows, more_agents = self._pull_rows(second)
-                rows, agents = rows + more_rows, agents + more_agents
-                maps = np.concatenate([maps, self._outcomes(more_rows)])
-                candidates, result = self._score(rows, maps, obs)
-        chosen = int(np.argmin([c.score for c in candidates]))
-        self.last_decision = Decision(self.name, agents, candidates, maps, chosen, np.asarray(obs.box_world, float),
-                                      np.asarray(obs.target_world, float), result.on_region, estimated,
-                                      result.declined, result.set_up, bool(second))
-        if result.declined:
-            return None
-        best = candidates[chosen]
-        return IGPAction(best.agent, best.grasp_base, (best.pull_base,))
-
-    def _pull_rows(self, prepared: list[_Proposal]) -> tuple[list[tuple[_Proposal, np.ndarray, bool]], list[AgentDecision]]:
-        """Steps 3 for each proposal's grasp: PPN's pull point and its samples, one row per candidate
-        (proposal, pull point, proposed by PPN), and what each agent's proposals came from."""
         pulls = self.models.pull_points(encoding.ppn_input(
             np.stack([p.maps.depth for p in prepared]), np.stack([p.maps.labels for p in prepared]),
             np.stack([p.grasp_pixel for p in prepared]), np.stack([p.maps.srpm for p in prepared])))
@@ -317,28 +273,21 @@ class DeRiIGP(Policy):
             rows += [(p, q, proposed) for q, proposed in points]
             agents.append(AgentDecision(p.index, p.maps, p.subgoal, p.probabilities, p.grasp_pixel,
                                         p.grasp, np.asarray(eta, dtype=float), dropped))
-        return rows, agents
-
-    def _outcomes(self, rows: list[tuple[_Proposal, np.ndarray, bool]]) -> np.ndarray:
-        """Step 4: DPN's outcome map for every row, in one batch."""
-        return self.models.outcome_maps(encoding.dpn_input(
+        if not rows:
+            return None
+        maps = self.models.outcome_maps(encoding.dpn_input(
             np.stack([p.maps.depth for p, _, _ in rows]), np.stack([p.maps.labels for p, _, _ in rows]),
             np.stack([p.grasp_pixel for p, _, _ in rows]), np.stack([q for _, q, _ in rows]),
             [p.maps.window for p, _, _ in rows]))
-
-    def _furthest_grasp(self, p: _Proposal) -> _Proposal | None:
-        """Step 9: `p` grasping its allowed rope cell furthest from the base instead (TDA's grasp: it
-        takes up the most slack); None where that is the grasp already drawn or there is none."""
-        cells = np.argwhere((p.maps.reach == 1) & p.band)
-        if len(cells) == 0:
+        candidates, result = self._score(rows, maps, obs)
+        chosen = int(np.argmin([c.score for c in candidates]))
+        self.last_decision = Decision(self.name, agents, candidates, maps, chosen, np.asarray(obs.box_world, float),
+                                      np.asarray(obs.target_world, float), result.on_region, estimated,
+                                      result.declined, result.set_up)
+        if result.declined:
             return None
-        ground = cell_ground_points(p.agent.frame.intrinsics, p.agent.calibration, self.config.size)
-        rc = cells[int(np.nanargmax(np.linalg.norm(ground[cells[:, 0], cells[:, 1], :2], axis=1)))]
-        if np.array_equal(rc, p.grasp_pixel):
-            return None
-        furthest = replace(p)
-        self._grasp_at(furthest, rc)
-        return furthest
+        best = candidates[chosen]
+        return IGPAction(best.agent, best.grasp_base, (best.pull_base,))
 
     def explain(self) -> dict | None:
         return self.last_decision.summary() if self.last_decision is not None else None
@@ -395,17 +344,14 @@ class DeRiIGP(Policy):
                 if weighted.sum() > 0:  # else the net gives every allowed pixel zero: fall back to uniform
                     weights = weighted
             flat = self.rng.choice(weights.size, p=(weights / weights.sum()).ravel())
-            self._grasp_at(p, np.array(np.unravel_index(flat, weights.shape)))
-
-    def _grasp_at(self, p: _Proposal, rc: np.ndarray) -> None:
-        """Grasp at map pixel rc: its ground point snapped to the nearest rope pixel of the full image."""
-        agent = p.agent
-        ground = map_pixel_to_ground(rc[None], agent.frame.intrinsics, agent.calibration, self.config.size,
-                                     labels_full=agent.labels, label=ROPE)[0]
-        grasp = np.array([ground[0], ground[1], self.settings.grasp_height])
-        if not self.settings.workspace.contains(grasp):  # snapping moved it a few cm out: bring it back
-            grasp = self.settings.workspace.project(grasp)
-        p.grasp_pixel, p.grasp, p.start = rc, grasp, grasp
+            rc = np.array(np.unravel_index(flat, weights.shape))
+            agent = p.agent
+            ground = map_pixel_to_ground(rc[None], agent.frame.intrinsics, agent.calibration, self.config.size,
+                                         labels_full=agent.labels, label=ROPE)[0]
+            grasp = np.array([ground[0], ground[1], self.settings.grasp_height])
+            if not self.settings.workspace.contains(grasp):  # snapping moved it a few cm out: bring it back
+                grasp = self.settings.workspace.project(grasp)
+            p.grasp_pixel, p.grasp, p.start = rc, grasp, grasp
 
     def _grasp_band(self, agent: AgentObservation) -> np.ndarray:
         """Cells within r's reach whose ground point the workspace admits at the grasp height and above
@@ -671,7 +617,7 @@ def plot_decision(decision: Decision, path: Path) -> None:
     fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01, top=1 - 0.62 / height, wspace=0.05, hspace=0.12)
     chosen = decision.candidates[decision.chosen]
     for row, a in zip(axes, decision.agents):
-        mine = [c for c in decision.candidates if c.agent == a.agent and np.array_equal(c.grasp_pixel, a.grasp_pixel)]
+        mine = [c for c in decision.candidates if c.agent == a.agent]
         shown = a.grasp_probabilities if a.grasp_probabilities is not None else a.maps.reach.astype(float)
         row[0].imshow(shown, cmap="viridis")
         row[0].contour(a.maps.reach, levels=[0.5], colors="white", linewidths=0.6)
