@@ -187,7 +187,7 @@ class Decision:
     target_world: np.ndarray
     competed_on_region: bool  # True: some candidate was predicted to reach its region and make progress
     box_estimated: bool = False  # the box was not seen: box_world is the far end of the perceived rope
-    declined: bool = False  # no action (step 7): within the success distance, none predicted to get nearer
+    declined: bool = False  # no action (step 7): within the success distance, none predicted nearer by a pixel
     set_up: bool = False  # the choice was made for where the next pull could take the box from there (step 8)
 
     @property
@@ -447,7 +447,7 @@ class Scores:
     keeps_grasp: np.ndarray  # (B,) bool
     scores: np.ndarray  # (B,) predicted box-target distance; inf: not in the running
     on_region: bool  # whether candidates competed on their in-region readings
-    declined: bool = False  # step 7: within the success distance, the best score is not nearer than now
+    declined: bool = False  # step 7: within the success distance, the best score is not nearer than now by a pixel
     set_up: bool = False  # step 8: scores are the distances one more pull could reach from each prediction
 
 
