@@ -106,8 +106,9 @@ class SimAgent:
         self.renderer.close()
 
 
-def build_scene(seed: int, settings: Settings, image_size: tuple[int, int]) -> SimAgent:
-    """The world of scene `seed` with its randomised look, at rest, the arm out of the camera's view.
+def build_scene(seed: int, settings: Settings, image_size: tuple[int, int], scenario=None) -> SimAgent:
+    """The world of scene `seed` with its randomised look, at rest, the arm out of the camera's view;
+    `scenario` replaces the scene's drawn one (benchmarks/second_rope.py adds a rope to it).
 
     Empty-handed arm moves take no simulated time (FakeArm's instant_free_moves): the arm is mocap
     and touches nothing, so only moves that hold the rope need physics.
@@ -122,7 +123,7 @@ def build_scene(seed: int, settings: Settings, image_size: tuple[int, int]) -> S
     from sim_fakes.world import SimWorld, T_base_camera
 
     appearance = draw_appearance(seed)
-    world = SimWorld(draw_datagen_scenario(seed), appearance=appearance)
+    world = SimWorld(scenario or draw_datagen_scenario(seed), appearance=appearance)
     width, height = image_size
     renderer = mujoco.Renderer(world.model, height, width)
     guard = MotionGuard(settings.workspace, settings.max_speed, settings.max_acceleration)
