@@ -27,6 +27,9 @@ def datagen(
     num_shards: int = typer.Option(1, "--num-shards", min=1, help="Machines (or jobs) sharing the dataset."),
     actions_per_scene: int = typer.Option(5, "--actions-per-scene", min=1, help="IGP actions before a reset."),
     shard_size: int = typer.Option(100, "--shard-size", min=1, help="Instances per shard file."),
+    second_rope_scenes: float = typer.Option(
+        0.0, "--second-rope-scenes", min=0.0, max=1.0,
+        help="Fraction of scenes with a second agent's rope tied to the box, as in goal-reaching."),
 ) -> None:
     """Generate (or continue, or extend) a dataset; rerun the same command to resume."""
     if ctx.invoked_subcommand is not None:
@@ -37,7 +40,8 @@ def datagen(
     from app.datagen_config import GenerationConfig
     from app.datagen_report import displacements, plot_overview, summary_table
 
-    config = GenerationConfig(seed=seed, shard_size=shard_size, actions_per_scene=actions_per_scene)
+    config = GenerationConfig(seed=seed, shard_size=shard_size, actions_per_scene=actions_per_scene,
+                              second_rope_scenes=second_rope_scenes)
     report = generate(out, instances, config, workers, shard, num_shards, console)
     moved = displacements(out, report.manifest)
     console.print(summary_table(report.manifest, moved, f"dataset {out}", report.rate, report.wall_seconds))

@@ -38,9 +38,12 @@ class GenerationConfig:
     # The scene settles by watching velocities (datagen_scene.SimAgent.settle), not by a fixed wait.
     settings: Settings = field(default_factory=lambda: replace(Settings(), settle_time=0.0))
     thresholds: ColourThresholds = field(default_factory=ColourThresholds)
+    second_rope_scenes: float = 0.0  # fraction of scenes with a second agent's rope on the box (datagen_scene)
 
     def describe(self) -> dict:
-        """Everything the shards' contents depend on, as plain JSON values."""
+        """Everything the shards' contents depend on, as plain JSON values. The second-rope fraction
+        enters only when set: datasets made before it existed keep their hash."""
+        second_rope = {"second_rope_scenes": self.second_rope_scenes} if self.second_rope_scenes else {}
         return {
             "format": FORMAT,
             "seed": self.seed,
@@ -52,7 +55,7 @@ class GenerationConfig:
             "thresholds": asdict(self.thresholds),
             "scene": {"box_distance_range": list(datagen_scene.BOX_DISTANCE_RANGE),
                       "slack_scenes": datagen_scene.SLACK_SCENES, "slack_range": list(datagen_scene.SLACK_RANGE),
-                      "min_slack": datagen_scene.MIN_SLACK},
+                      "min_slack": datagen_scene.MIN_SLACK, **second_rope},
             "sampler": {"tension_fraction": datagen_actions.TENSION_FRACTION,
                         "min_away_m": datagen_actions.MIN_AWAY_M,
                         "pull_height_range": list(datagen_actions.PULL_HEIGHT_RANGE)},

@@ -21,7 +21,7 @@ from app.datagen_store import SPLIT_NAMES, read_shard_arrays  # noqa: E402
 from app.perception.maps import MapConfig, SRPMWindow  # noqa: E402
 
 EXAMPLES = 4
-MEASURES = ("scenes", "grasped", "moved", "sim_seconds", "cpu_seconds")  # the other stats: why scenes ended
+MEASURES = ("scenes", "second-rope scenes", "grasped", "moved", "sim_seconds", "cpu_seconds")  # the other stats: why scenes ended
 
 
 def displacements(folder: Path, manifest: dict) -> np.ndarray:
@@ -54,6 +54,8 @@ def summary_table(manifest: dict, moved: np.ndarray, title: str, rate: float | N
             table.add_row("box displacement when moved (median, 90th pct)",
                           f"{np.median(big):.3f} m, {np.percentile(big, 90):.3f} m")
         table.add_row("scenes (instances per scene)", f"{stats['scenes']} ({n / max(stats['scenes'], 1):.2f})")
+        if stats["second-rope scenes"]:
+            table.add_row("scenes with a second rope on the box", str(stats["second-rope scenes"]))
         table.add_row("simulated time per instance", f"{stats['sim_seconds'] / n:.2f} s")
         table.add_row("CPU time per instance (one worker)", f"{stats['cpu_seconds'] / n:.3f} s")
     ended = ", ".join(f"{k} {v}" for k, v in sorted(stats.items()) if k not in MEASURES and v)

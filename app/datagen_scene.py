@@ -18,7 +18,7 @@ one of the few places app/ reaches into sim_fakes/ (imported when a scene is bui
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -37,13 +37,16 @@ ROPE_END_LATERAL = 0.30  # ... and to either side
 ROPE_END_MAX_RADIUS = 0.75  # inside the reach (0.85 m less a margin)
 MIN_SLACK = 0.15  # rope length beyond the straight box-to-end distance (m)
 
+SECOND_AGENT_BEARING = (np.radians(100.0), np.radians(180.0))  # round from the first, seen from the box
+
 SETTLE_CHUNK = 0.1  # s of physics between stillness checks
 SETTLE_MIN, SETTLE_MAX = 0.2, 2.0  # s
 STILL_SPEED = 0.02  # m/s or rad/s: every degree of freedom slower than this counts as at rest
 
 
-def draw_datagen_scenario(seed: int, max_tries: int = 1000):
-    """A single-agent scenario; the same seed always gives the same scenario."""
+def draw_datagen_scenario(seed: int, max_tries: int = 1000, second_rope_scenes: float = 0.0):
+    """A single-agent scenario, with a second rope in `second_rope_scenes` of them; the same seed
+    always gives the same scenario."""
     from sim_fakes.scenario import (
         BOX_DEPTH_RANGE, BOX_HEIGHT_RANGE, BOX_WIDTH_RANGE, ROPE_LENGTH_RANGE, AgentPlacement, Scenario,
     )
@@ -68,11 +71,32 @@ def draw_datagen_scenario(seed: int, max_tries: int = 1000):
                 or np.linalg.norm(box - end) > rope - MIN_SLACK + 0.05):
             continue
         size = tuple(float(rng.uniform(*r)) for r in (BOX_DEPTH_RANGE, BOX_WIDTH_RANGE, BOX_HEIGHT_RANGE))
-        return Scenario(seed=seed, agents=(AgentPlacement(0.0, 0.0, 0.0),), box_size=size,
-                        box_xy=(float(box[0]), float(box[1])), rope_lengths=(float(rope),),
-                        rope_end_xy=((float(end[0]), float(end[1])),),
-                        target_xy=(float(box[0]), float(box[1])))  # unused: targets come in hindsight
+        scenario = Scenario(seed=seed, agents=(AgentPlacement(0.0, 0.0, 0.0),), box_size=size,
+                            box_xy=(float(box[0]), float(box[1])), rope_lengths=(float(rope),),
+                            rope_end_xy=((float(end[0]), float(end[1])),),
+                            target_xy=(float(box[0]), float(box[1])))  # unused: targets come in hindsight
+        # Its own stream, so that the one-rope scenes stay what they were whatever the fraction.
+        second = np.random.default_rng([seed, 0x2A0E])
+        return with_second_rope(scenario, second) if second.random() < second_rope_scenes else scenario
     raise RuntimeError(f"no data-generation scenario for seed {seed}")
+
+
+def with_second_rope(scenario, rng: np.random.Generator):
+    """`scenario` with another agent beyond the box, 100-180 degrees round from the first as seen from
+    the box, its rope tied to the box and lying out towards it with goal-reaching's rope length and
+    slack (sim_fakes/scenario.py)."""
+    from sim_fakes.scenario import ROPE_END_AHEAD, ROPE_LENGTH_RANGE, ROPE_SLACK_RANGE, AgentPlacement
+
+    box = np.array(scenario.box_xy)
+    towards_first = np.arctan2(-box[1], -box[0])  # the first agent stands at the origin
+    angle = towards_first + rng.choice([-1.0, 1.0]) * rng.uniform(*SECOND_AGENT_BEARING)
+    u = np.array([np.cos(angle), np.sin(angle)])
+    rope = rng.uniform(*ROPE_LENGTH_RANGE)
+    end = box + u * (rope - rng.uniform(*ROPE_SLACK_RANGE))
+    base = end + u * rng.uniform(*ROPE_END_AHEAD)
+    agent = AgentPlacement(float(base[0]), float(base[1]), float(np.arctan2(-u[1], -u[0])))
+    return replace(scenario, agents=scenario.agents + (agent,), rope_lengths=scenario.rope_lengths + (float(rope),),
+                   rope_end_xy=scenario.rope_end_xy + ((float(end[0]), float(end[1])),))
 
 
 @dataclass
@@ -106,9 +130,10 @@ class SimAgent:
         self.renderer.close()
 
 
-def build_scene(seed: int, settings: Settings, image_size: tuple[int, int], scenario=None) -> SimAgent:
+def build_scene(seed: int, settings: Settings, image_size: tuple[int, int], scenario=None,
+                second_rope_scenes: float = 0.0) -> SimAgent:
     """The world of scene `seed` with its randomised look, at rest, the arm out of the camera's view;
-    `scenario` replaces the scene's drawn one (benchmarks/second_rope.py adds a rope to it).
+    `scenario` replaces the scene's drawn one (benchmarks/second_rope.py varies it).
 
     Empty-handed arm moves take no simulated time (FakeArm's instant_free_moves): the arm is mocap
     and touches nothing, so only moves that hold the rope need physics.
@@ -123,7 +148,8 @@ def build_scene(seed: int, settings: Settings, image_size: tuple[int, int], scen
     from sim_fakes.world import SimWorld, T_base_camera
 
     appearance = draw_appearance(seed)
-    world = SimWorld(scenario or draw_datagen_scenario(seed), appearance=appearance)
+    world = SimWorld(scenario or draw_datagen_scenario(seed, second_rope_scenes=second_rope_scenes),
+                     appearance=appearance)
     width, height = image_size
     renderer = mujoco.Renderer(world.model, height, width)
     guard = MotionGuard(settings.workspace, settings.max_speed, settings.max_acceleration)

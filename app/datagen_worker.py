@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -27,7 +27,7 @@ from app.datagen_store import SPLIT_NAMES, write_shard
 from app.hardware.interfaces import Frame
 from app.hardware.motion_guard import PoseRefused
 from app.igp import execute_igp, retreat
-from app.perception.maps import AgentMaps, make_maps
+from app.perception.maps import AgentMaps, make_maps, own_rope_only
 from app.perception.segmentation import segment
 from app.perception.state import box_position
 from app.policy.types import IGPAction
@@ -51,6 +51,8 @@ def look(agent: SimAgent, config: GenerationConfig) -> Look:
     maps = None
     if box is not None:  # the target is filled in by the reader, in hindsight: here only d, s, r count
         maps = make_maps(frame, labels, agent.calibration, box, box[:2], config.map_config)
+        if agent.world.n_agents > 1:  # s as the policy makes it: without the other agent's rope
+            maps = replace(maps, labels=own_rope_only(maps.labels, maps.reach))
     return Look(frame, labels, box, maps)
 
 
@@ -92,8 +94,9 @@ def run_scene(config: GenerationConfig, scene_seed: int, actions: int, first_id:
 
     settings, size = config.settings, config.map_config.size
     rng = np.random.default_rng([scene_seed, 1])
-    agent = build_scene(scene_seed, settings, config.image_size)
+    agent = build_scene(scene_seed, settings, config.image_size, second_rope_scenes=config.second_rope_scenes)
     stats["scenes"] += 1
+    stats["second-rope scenes"] += int(agent.world.n_agents > 1)
     split = split_of(first_id + len(out))
     try:
         before = look(agent, config)

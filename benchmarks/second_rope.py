@@ -4,7 +4,7 @@ In goal-reaching every box has two ropes, but `deri datagen` draws one (app/data
 never saw the other rope drag along. Per data-generation scene: random actions (as `deri datagen`
 samples them) until one moves the box more than MOVED_M; then the same actions again in the same
 world with a second agent's rope tied to the box and lying out towards that agent, as goal-reaching
-lays it (sim_fakes/scenario.py). Compared: the box's true displacement in both worlds. As a yardstick,
+lays it (app/datagen_scene.with_second_rope, which `deri datagen --second-rope-scenes` uses). Compared: the box's true displacement in both worlds. As a yardstick,
 `--jitter` replays in the one-rope world with the box shifted by 1 mm instead: the simulator's own
 sensitivity.
 Run: `.venv/bin/python benchmarks/second_rope.py [--scenes 40] [--seed 0] [--jitter]`.
@@ -25,31 +25,13 @@ from rich.table import Table  # noqa: E402
 
 from app.datagen_actions import sample_action  # noqa: E402
 from app.datagen_config import GenerationConfig  # noqa: E402
-from app.datagen_scene import build_scene, draw_datagen_scenario  # noqa: E402
+from app.datagen_scene import build_scene, draw_datagen_scenario, with_second_rope  # noqa: E402
 from app.datagen_worker import MOVED_M, look  # noqa: E402
 from app.igp import execute_igp  # noqa: E402
 from app.policy.types import IGPAction  # noqa: E402
 
 ACTIONS_PER_SCENE = 5  # as GenerationConfig's default: the actions one scene gets at most
-SECOND_AGENT_BEARING = (np.radians(100), np.radians(180))  # from agent 0's side of the box
 JITTER_M = 0.001
-
-
-def with_second_rope(scenario, rng: np.random.Generator):
-    """The scenario with another agent beyond the box, its rope tied to the box and lying out towards
-    it with goal-reaching's slack (the ranges of sim_fakes/scenario.py)."""
-    from sim_fakes.scenario import ROPE_END_AHEAD, ROPE_LENGTH_RANGE, ROPE_SLACK_RANGE, AgentPlacement
-
-    box = np.array(scenario.box_xy)
-    towards_agent0 = np.arctan2(-box[1], -box[0])  # agent 0 stands at the origin
-    angle = towards_agent0 + rng.choice([-1.0, 1.0]) * rng.uniform(*SECOND_AGENT_BEARING)
-    u = np.array([np.cos(angle), np.sin(angle)])
-    rope = rng.uniform(*ROPE_LENGTH_RANGE)
-    end = box + u * (rope - rng.uniform(*ROPE_SLACK_RANGE))
-    base = end + u * rng.uniform(*ROPE_END_AHEAD)
-    agent = AgentPlacement(float(base[0]), float(base[1]), float(np.arctan2(-u[1], -u[0])))
-    return replace(scenario, agents=scenario.agents + (agent,), rope_lengths=scenario.rope_lengths + (float(rope),),
-                   rope_end_xy=scenario.rope_end_xy + ((float(end[0]), float(end[1])),))
 
 
 def pull(agent, action, settings) -> np.ndarray:

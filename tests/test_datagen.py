@@ -186,3 +186,39 @@ def test_bad_input_gives_one_line_naming_the_file(second_half, tmp_path):
     assert result.returncode == 1 and len(result.stderr.strip().splitlines()) == 1
     assert f"{second_half / 'manifest.json'}: made with other options" in result.stderr
     assert "seed" in result.stderr
+
+
+def test_second_rope_scenes_add_a_rope_and_leave_the_others_as_they_were(tmp_path):
+    from app.datagen_scene import build_scene, draw_datagen_scenario
+    from app.datagen_worker import look
+    from app.perception.maps import make_maps
+
+    for seed in range(10):  # the one-rope scenes and the first agent's half of the others are as before
+        one, two = draw_datagen_scenario(seed), draw_datagen_scenario(seed, second_rope_scenes=1.0)
+        assert draw_datagen_scenario(seed, second_rope_scenes=0.0) == one
+        assert len(one.agents) == 1 and len(two.agents) == 2
+        assert (two.agents[0], two.box_xy, two.rope_lengths[0], two.rope_end_xy[0]) == \
+               (one.agents[0], one.box_xy, one.rope_lengths[0], one.rope_end_xy[0])
+    # datasets made before the option existed keep their config hash; a fraction makes a new one
+    assert "second_rope_scenes" not in json.dumps(GenerationConfig().describe())
+    assert GenerationConfig(second_rope_scenes=0.5).hash() != GenerationConfig().hash()
+
+    # s keeps the acting agent's rope, reachable cells included, and drops the other rope's
+    config = GenerationConfig(second_rope_scenes=1.0)
+    agent = build_scene(1, config.settings, config.image_size, second_rope_scenes=1.0)
+    try:
+        seen = look(agent, config)
+        raw = make_maps(seen.frame, seen.labels_full, agent.calibration, seen.box_base, seen.box_base[:2],
+                        config.map_config)
+    finally:
+        agent.close()
+    kept, every = seen.maps.labels == ROPE, raw.labels == ROPE
+    assert np.all(kept <= every) and every.sum() - kept.sum() >= 10
+    assert np.all(kept[raw.reach == 1])
+
+    out = tmp_path / "two-ropes"
+    generate(out, 3, GenerationConfig(seed=3, shard_size=3, actions_per_scene=3, second_rope_scenes=1.0),
+             console=QUIET)
+    stats = read_manifest(out)["stats"]["0"]
+    assert stats["second-rope scenes"] == stats["scenes"] >= 1
+    assert read_manifest(out)["config"]["scene"]["second_rope_scenes"] == 1.0
