@@ -9,6 +9,7 @@ from __future__ import annotations
 import sys
 from enum import Enum
 from pathlib import Path
+from typing import Optional
 
 import typer
 from rich.console import Console
@@ -39,6 +40,8 @@ def train(
     workers: int = typer.Option(0, "--workers", min=0, help="DataLoader worker processes per training process."),
     device: str = typer.Option("auto", "--device", help="auto, cpu or cuda."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of the weights and the batch order."),
+    init: Optional[Path] = typer.Option(None, "--init", help="Models folder to start each net from (fine-tuning), "
+                                                             "instead of random weights; same preset."),
 ) -> None:
     """Train GPN, PPN and/or DPN; keeps the best epoch of each as a checkpoint with its metadata."""
     from app.policy.models import NET_NAMES
@@ -46,7 +49,7 @@ def train(
 
     nets = list(NET_NAMES) if net is NetChoice.all else [net.value]
     opts = TrainOptions(epochs=epochs, batch_size=batch_size, lr=lr, patience=patience, max_instances=max_instances,
-                        workers=workers, device=device, seed=seed)
+                        workers=workers, device=device, seed=seed, init_from=init)
     report = run_training(nets, data, preset, out, opts, console)
     if report is not None:  # rank 0
         console.print(results_table(report))

@@ -23,6 +23,7 @@ from app.perception.maps import MapConfig, SRPMWindow
 from app.policy import encoding
 from app.policy.checkpoints import checkpoint_path, load_checkpoint, load_models, save_checkpoint
 from app.policy.dataset import open_dataset
+from app.policy.models import build_net
 from app.policy.presets import PRESETS
 from app.policy.training import TrainOptions, run_training
 
@@ -325,3 +326,23 @@ def test_trains_on_a_dataset_from_deri_datagen(tmp_path):
         assert np.isfinite(report["nets"][net]["metrics"]["validation"][loss])
     models = load_models(out, preset="cpu")
     assert models.map_config.srpm_window_m == json.loads((data / "manifest.json").read_text())["srpm_window_m"]
+
+
+def test_fine_tuning_starts_from_the_trained_weights(trained, dataset, tmp_path):
+    init, _ = trained
+    # At a vanishing rate the weights stay the trained ones (the norm layers' running statistics still
+    # move in train mode, so only the parameters are compared); from random weights they are not.
+    still = TrainOptions(epochs=1, batch_size=16, lr=1e-12, patience=1, init_from=init)
+    report = run_training(["dpn"], dataset, "cpu", tmp_path / "tuned", still, Console(quiet=True))
+    assert report["nets"]["dpn"]["initialised_from"]["checkpoint"] == str(init / "dpn.pt")
+    start, _ = load_checkpoint(init / "dpn.pt", "dpn")
+    tuned, _ = load_checkpoint(tmp_path / "tuned" / "dpn.pt", "dpn")
+    fresh = build_net("dpn", PRESETS["cpu"])
+
+    def gap(a, b):
+        return max(float((p - q).abs().max()) for p, q in zip(a.parameters(), b.parameters()))
+
+    assert gap(start, tuned) < 1e-6 < gap(start, fresh)
+
+    result = deri("train", "dpn", "--data", str(dataset), "--out", str(tmp_path / "x"), "--init", str(tmp_path / "none"))
+    assert "none/dpn.pt: missing" in one_line_error(result)

@@ -32,7 +32,7 @@ from torch.nn.parallel import DistributedDataParallel  # noqa: E402
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler  # noqa: E402
 
 from app.errors import UserError  # noqa: E402
-from app.policy.checkpoints import checkpoint_path, save_checkpoint, software_version  # noqa: E402
+from app.policy.checkpoints import checkpoint_path, load_checkpoint, save_checkpoint, software_version  # noqa: E402
 from app.policy.dataset import SPLITS, BatchCollate, DatasetInfo, SplitData, open_dataset  # noqa: E402
 from app.policy.models import NET_NAMES, build_net  # noqa: E402
 from app.policy.onnx_nets import export_onnx, onnx_path  # noqa: E402
@@ -53,6 +53,7 @@ class TrainOptions:
     workers: int = 0  # DataLoader worker processes; encoding is light next to a training step on CPU
     device: str = "auto"
     seed: int = 0
+    init_from: Path | None = None  # a models folder: start each net from its <net>.pt (fine-tuning)
 
 
 @dataclass(frozen=True)
@@ -148,7 +149,13 @@ def train_net(net: str, splits: dict[str, SplitData], info: DatasetInfo, preset:
     batch = opts.batch_size or preset.batch_size
     patience = opts.patience or preset.patience
     torch.manual_seed(opts.seed)  # every rank builds the same weights; DDP also broadcasts rank 0's
-    model = build_net(net, preset).to(ctx.device)
+    model = build_net(net, preset)
+    initialised_from = None
+    if opts.init_from is not None:  # the same preset's trained weights (load_checkpoint checks them)
+        trained, meta = load_checkpoint(checkpoint_path(opts.init_from, net), net, preset.name)
+        model.load_state_dict(trained.state_dict())
+        initialised_from = {"checkpoint": str(checkpoint_path(opts.init_from, net)), "dataset": meta.get("dataset")}
+    model = model.to(ctx.device)
     wrapped = DistributedDataParallel(model, device_ids=[ctx.device] if ctx.device.type == "cuda" else None) \
         if ctx.world_size > 1 else model
     optimizer = torch.optim.AdamW(model.parameters(), lr=opts.lr or preset.lr, weight_decay=preset.weight_decay)
@@ -213,6 +220,7 @@ def train_net(net: str, splits: dict[str, SplitData], info: DatasetInfo, preset:
             "samples_per_second": round(samples_seen / seconds, 1),
             "instances": {name: len(splits[name]) for name in SPLITS}, "batch_size_per_process": batch,
             "processes": ctx.world_size, "checkpoint": checkpoint_path(out, net).name,
+            "initialised_from": initialised_from,
             "onnx": onnx_path(checkpoint_path(out, net)).name}
 
 
