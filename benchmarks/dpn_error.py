@@ -22,6 +22,8 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from app.errors import UserError
+
 STILL_M, MOVED_M = 0.02, 0.05  # observed box displacements: below, the box stayed; above, it moved
 KINDS = {"progress": "progress in the region (step 5)", "set-up": "set-up (step 8)",
          "fallback": "least harmful, none predicted nearer"}
@@ -91,7 +93,10 @@ def main() -> None:
     parser.add_argument("--models", type=Path, default=Path("models/cpu"))
     args = parser.parse_args()
     if args.data is not None:
-        rows = np.column_stack(dataset_errors(args.data, args.models))
+        try:
+            rows = np.column_stack(dataset_errors(args.data, args.models))
+        except UserError as error:  # a missing checkpoint or a damaged dataset: the line that names it
+            raise SystemExit(str(error)) from None
         observed = rows[:, 1]
         table = error_table(f"DPN of {args.models} on {len(rows)} grasped instances of {args.data}", "box",
                             [(f"stayed (< {STILL_M:g} m)", rows[observed < STILL_M]),
