@@ -30,6 +30,9 @@ def datagen(
     second_rope_scenes: float = typer.Option(
         0.0, "--second-rope-scenes", min=0.0, max=1.0,
         help="Fraction of scenes with a second agent's rope tied to the box, as in goal-reaching."),
+    keep_other_rope: bool = typer.Option(
+        False, "--keep-other-rope",
+        help="Keep the second rope in s (by default it is cut out, as the policy does for its nets)."),
 ) -> None:
     """Generate (or continue, or extend) a dataset; rerun the same command to resume."""
     if ctx.invoked_subcommand is not None:
@@ -41,7 +44,7 @@ def datagen(
     from app.datagen_report import displacements, plot_overview, summary_table
 
     config = GenerationConfig(seed=seed, shard_size=shard_size, actions_per_scene=actions_per_scene,
-                              second_rope_scenes=second_rope_scenes)
+                              second_rope_scenes=second_rope_scenes, keep_other_rope=keep_other_rope)
     report = generate(out, instances, config, workers, shard, num_shards, console)
     moved = displacements(out, report.manifest)
     console.print(summary_table(report.manifest, moved, f"dataset {out}", report.rate, report.wall_seconds))

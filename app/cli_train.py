@@ -53,6 +53,9 @@ def train(
     report = run_training(nets, data, preset, out, opts, console)
     if report is not None:  # rank 0
         console.print(results_table(report))
+        for net, r in report["nets"].items():
+            if "copied_from" in r:
+                console.print(f"{net.upper()}: copied unchanged from {r['copied_from']}", highlight=False)
         console.print(f"checkpoints (.pt, and .onnx for decisions on the CPU), report.json and curves.png in {out}",
                       highlight=False)
 
@@ -82,6 +85,8 @@ def results_table(report: dict) -> Table:
     measures = {"bce": "BCE", "bce_floor": "BCE floor", "mse_m2": "MSE m²", "rmse_m": "RMSE m",
                 "mean_error_m": "mean error m"}
     for net, r in report["nets"].items():
+        if "copied_from" in r:  # not trained in this run (fine-tuning the others): named below the table
+            continue
         keys = [k for k in measures if k in r["metrics"]["train"]]
         for i, key in enumerate(keys):
             values = [f"{r['metrics'][s][key]:.4g}" if key in r["metrics"][s] else "-"

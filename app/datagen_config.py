@@ -39,11 +39,15 @@ class GenerationConfig:
     settings: Settings = field(default_factory=lambda: replace(Settings(), settle_time=0.0))
     thresholds: ColourThresholds = field(default_factory=ColourThresholds)
     second_rope_scenes: float = 0.0  # fraction of scenes with a second agent's rope on the box (datagen_scene)
+    # s shows the second rope too (for a DPN that sees every rope); by default it is cut out, as the policy does
+    keep_other_rope: bool = False
 
     def describe(self) -> dict:
-        """Everything the shards' contents depend on, as plain JSON values. The second-rope fraction
-        enters only when set: datasets made before it existed keep their hash."""
+        """Everything the shards' contents depend on, as plain JSON values. The second-rope options
+        enter only when set: datasets made before they existed keep their hash."""
         second_rope = {"second_rope_scenes": self.second_rope_scenes} if self.second_rope_scenes else {}
+        if self.keep_other_rope:
+            second_rope["keep_other_rope"] = True
         return {
             "format": FORMAT,
             "seed": self.seed,

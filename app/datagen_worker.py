@@ -51,7 +51,8 @@ def look(agent: SimAgent, config: GenerationConfig) -> Look:
     maps = None
     if box is not None:  # the target is filled in by the reader, in hindsight: here only d, s, r count
         maps = make_maps(frame, labels, agent.calibration, box, box[:2], config.map_config)
-        if agent.world.n_agents > 1:  # s as the policy makes it: without the other agent's rope
+        # s as the policy makes it: without the other agent's rope (unless the config keeps it)
+        if agent.world.n_agents > 1 and not config.keep_other_rope:
             maps = replace(maps, labels=own_rope_only(maps.labels, maps.reach))
     return Look(frame, labels, box, maps)
 

@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -205,9 +206,10 @@ def test_second_rope_scenes_add_a_rope_and_leave_the_others_as_they_were(tmp_pat
 
     # s keeps the acting agent's rope, reachable cells included, and drops the other rope's
     config = GenerationConfig(second_rope_scenes=1.0)
+    keeping = replace(config, keep_other_rope=True)  # --keep-other-rope
     agent = build_scene(1, config.settings, config.image_size, second_rope_scenes=1.0)
     try:
-        seen = look(agent, config)
+        seen, seen_keeping = look(agent, config), look(agent, keeping)
         raw = make_maps(seen.frame, seen.labels_full, agent.calibration, seen.box_base, seen.box_base[:2],
                         config.map_config)
     finally:
@@ -215,6 +217,9 @@ def test_second_rope_scenes_add_a_rope_and_leave_the_others_as_they_were(tmp_pat
     kept, every = seen.maps.labels == ROPE, raw.labels == ROPE
     assert np.all(kept <= every) and every.sum() - kept.sum() >= 10
     assert np.all(kept[raw.reach == 1])
+    # with --keep-other-rope s is every rope the camera sees, and the config says so
+    assert np.array_equal(seen_keeping.maps.labels, raw.labels)
+    assert keeping.hash() != config.hash() and keeping.describe()["scene"]["keep_other_rope"] is True
 
     out = tmp_path / "two-ropes"
     generate(out, 3, GenerationConfig(seed=3, shard_size=3, actions_per_scene=3, second_rope_scenes=1.0),

@@ -454,3 +454,30 @@ def test_the_chosen_pull_keeps_a_next_grasp(models_dir, observation, settings):
     assert decision.candidates[decision.chosen].keeps_grasp
     assert all(np.isinf(c.score) for c in decision.candidates if not c.keeps_grasp)
     assert decision.summary()["stranding"] == keeps.count(False)
+
+
+def test_dpn_sees_every_rope_only_when_it_learned_so(models_dir, observation, settings, monkeypatch):
+    """s drops the other agent's rope for the nets, unless DPN's data kept it (deri datagen
+    --keep-other-rope): then DPN, and only DPN, gets every rope the camera sees."""
+    from app.perception.segmentation import ROPE
+    from app.policy import deri_igp
+
+    seen = []
+    real = deri_igp.encoding.dpn_input
+    monkeypatch.setattr(deri_igp.encoding, "dpn_input", lambda depth, labels, *rest: seen.append(labels) or
+                        real(depth, labels, *rest))
+    rope_cells = {}
+    for keeps in (False, True):
+        policy = make_policy("deri-igp-gip", settings, models_dir)
+        dpn_meta = {**policy.models.metadata["dpn"], "dataset": {**policy.models.metadata["dpn"]["dataset"],
+                                                                  "keeps_other_rope": keeps}}
+        policy.models = replace(policy.models, metadata={**policy.models.metadata, "dpn": dpn_meta})
+        assert policy.models.dpn_sees_every_rope is keeps
+        policy.decide(observation)
+        own = np.stack([a.maps.labels for a in policy.last_decision.agents])  # what GPN and PPN saw
+        per_agent = seen[-1].reshape(len(own), M + 1, *own.shape[1:])[:, 0]
+        if not keeps:
+            np.testing.assert_array_equal(per_agent, own)
+        rope_cells[keeps] = per_agent == ROPE
+    assert np.all(rope_cells[False] <= rope_cells[True])
+    assert rope_cells[True].sum() - rope_cells[False].sum() >= 10  # the other rope, beyond the box

@@ -343,6 +343,12 @@ def test_fine_tuning_starts_from_the_trained_weights(trained, dataset, tmp_path)
         return max(float((p - q).abs().max()) for p, q in zip(a.parameters(), b.parameters()))
 
     assert gap(start, tuned) < 1e-6 < gap(start, fresh)
+    # the nets not tuned come along unchanged, so the new folder is one the policy loads
+    for net in ("gpn", "ppn"):
+        assert report["nets"][net]["copied_from"] == str(init / f"{net}.pt")
+    models = load_models(tmp_path / "tuned")
+    assert not models.dpn_sees_every_rope  # its data cut the other rope out (the default)
+    assert models.metadata["gpn"]["dataset"] == load_checkpoint(init / "gpn.pt", "gpn")[1]["dataset"]
 
     result = deri("train", "dpn", "--data", str(dataset), "--out", str(tmp_path / "x"), "--init", str(tmp_path / "none"))
     assert "none/dpn.pt: missing" in one_line_error(result)

@@ -121,6 +121,11 @@ class IGPModels:
     metadata: dict = field(default_factory=dict)  # per net: the checkpoint's metadata
     onnx: dict[str, OnnxNet] = field(default_factory=dict)  # the nets that run in onnxruntime
 
+    @property
+    def dpn_sees_every_rope(self) -> bool:
+        """DPN learned from s with a second agent's rope in it (its data kept it): show it every rope."""
+        return bool(self.metadata.get("dpn", {}).get("dataset", {}).get("keeps_other_rope", False))
+
     def runtime(self, net: str) -> str:
         return "onnxruntime" if net in self.onnx else f"torch ({self.device.type})"
 

@@ -39,6 +39,7 @@ class DatasetInfo:
     manifest_sha256: str
     software_version: str
     map_config: MapConfig
+    keeps_other_rope: bool = False  # s shows a second agent's rope where there is one (deri datagen --keep-other-rope)
 
 
 class SplitData(torch.utils.data.Dataset):
@@ -172,7 +173,8 @@ def open_dataset(folder: Path, map_size: int, preset_name: str, max_instances: i
             raise UserError(f"{manifest_path}: no grasped {name} instances"
                             f"{' within --max-instances' if max_instances else ''}; generate more data")
     info = DatasetInfo(folder, manifest_sha, str(manifest.get("software_version", "unknown")),
-                       _map_config(manifest, map_size, window_m))
+                       _map_config(manifest, map_size, window_m),
+                       bool(manifest.get("config", {}).get("scene", {}).get("keep_other_rope", False)))
     return splits, info
 
 

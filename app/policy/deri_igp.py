@@ -6,7 +6,10 @@ One decision, for all agents at once:
    only the agent's own rope (maps.own_rope_only; not for DeRi-Bot, which did better with every
    rope): the other agent's rope, tied to the same box, is in
    view too, and the nets learned from one-rope scenes; with it in s, DPN's median error on the
-   executed pulls was 5.6 cm instead of 3.6 cm, and it underestimated how far the box went. v and p
+   executed pulls was 5.6 cm instead of 3.6 cm, and it underestimated how far the box went. A DPN
+   that learned from two-rope scenes with both ropes in s (`deri datagen --second-rope-scenes F
+   --keep-other-rope`; IGPModels.dpn_sees_every_rope) gets every rope instead: the other rope's
+   drag on the box is then in its input (GPN and PPN keep their own rope only). v and p
    carry the subgoal, not the far target: the nets learned from one-step outcomes (hindsight goals).
    p is masked by the subgoal region (Fig. 2). When no camera sees the box (beyond the D455's depth
    range, as at the start of distant acquisition), the far end of the perceived rope stands in for it.
@@ -160,6 +163,7 @@ class _Proposal:
     grasp_pixel: np.ndarray | None = None
     grasp: np.ndarray | None = None
     start: np.ndarray | None = None
+    dpn_labels: np.ndarray | None = None  # s as DPN sees it: maps.labels, or every rope (dpn_sees_every_rope)
 
 
 @dataclass(frozen=True)
@@ -276,7 +280,7 @@ class DeRiIGP(Policy):
         if not rows:
             return None
         maps = self.models.outcome_maps(encoding.dpn_input(
-            np.stack([p.maps.depth for p, _, _ in rows]), np.stack([p.maps.labels for p, _, _ in rows]),
+            np.stack([p.maps.depth for p, _, _ in rows]), np.stack([p.dpn_labels for p, _, _ in rows]),
             np.stack([p.grasp_pixel for p, _, _ in rows]), np.stack([q for _, q, _ in rows]),
             [p.maps.window for p, _, _ in rows]))
         candidates, result = self._score(rows, maps, obs)
@@ -312,9 +316,11 @@ class DeRiIGP(Policy):
         maps = make_maps(agent.frame, agent.labels, agent.calibration, box_base, subgoal.point, self.config)
         # DeRi-Bot keeps every rope in s, its better variant: with only its own it reached 3 of 50 in
         # fixed-position, with every rope 10 (runs/eval-fixed-bot-own, -allropes).
-        labels = maps.labels if held else own_rope_only(maps.labels, maps.reach)
+        every_rope = maps.labels
+        labels = every_rope if held else own_rope_only(every_rope, maps.reach)
         maps = replace(maps, labels=labels, srpm=maps.srpm * subgoal.mask)
-        proposal = _Proposal(index, agent, maps, subgoal, self._grasp_band(agent))
+        proposal = _Proposal(index, agent, maps, subgoal, self._grasp_band(agent),
+                             dpn_labels=every_rope if self.models.dpn_sees_every_rope else labels)
         if held:
             proposal.grasp_pixel = self._held_end_pixel(agent, maps)
             if proposal.grasp_pixel is None:

@@ -12,6 +12,7 @@ import copy
 import json
 import math
 import os
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -225,6 +226,7 @@ def train_net(net: str, splits: dict[str, SplitData], info: DatasetInfo, preset:
 
 
 def plot_curves(nets: dict[str, dict], path: Path) -> None:
+    nets = {net: r for net, r in nets.items() if "curve" in r}  # a net copied without its record has none
     fig, axes = plt.subplots(1, len(nets), figsize=(4.5 * len(nets), 3.6), squeeze=False)
     for ax, (net, report) in zip(axes[0], nets.items()):
         epochs = np.arange(1, len(report["curve"]["train"]) + 1)
@@ -233,7 +235,8 @@ def plot_curves(nets: dict[str, dict], path: Path) -> None:
         ax.axvline(report["best_epoch"], color="grey", linestyle=":", label="best (kept)")
         ax.set_yscale("log")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.set_title(f"{net.upper()} {'MSE (m²)' if report['loss'] == 'mse_m2' else 'BCE'}")
+        copied = " (copied)" if "copied_from" in report else ""
+        ax.set_title(f"{net.upper()}{copied} {'MSE (m²)' if report['loss'] == 'mse_m2' else 'BCE'}")
         ax.set_xlabel("epoch")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
@@ -254,6 +257,27 @@ def _merge_report(out: Path, report: dict) -> dict:
                 and old.get("dataset", {}).get("manifest_sha256") == report["dataset"]["manifest_sha256"]:
             report["nets"] = {**old.get("nets", {}), **report["nets"]}
     return report
+
+
+def _complete_from(source: Path, out: Path, report: dict) -> None:
+    """Fine-tuning some nets into a new folder: the nets it lacks come as they are from the folder the
+    tuned ones started from, so that `out` is a models folder the policy loads. Their report entries
+    come along, marked with where they came from and the data they learned from."""
+    if out.resolve() == Path(source).resolve():
+        return
+    try:
+        earlier = json.loads((Path(source) / "report.json").read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        earlier = {}
+    for net in NET_NAMES:
+        checkpoint = checkpoint_path(out, net)
+        if net in report["nets"] or checkpoint.exists():
+            continue
+        for path in (checkpoint_path(source, net), onnx_path(checkpoint_path(source, net))):
+            if path.is_file():
+                shutil.copy2(path, out / path.name)
+        report["nets"][net] = {**earlier.get("nets", {}).get(net, {}), "dataset": earlier.get("dataset"),
+                               "copied_from": str(checkpoint_path(source, net))}
 
 
 def _on_every_rank(ctx: Distributed, step):
@@ -299,12 +323,16 @@ def run_training(nets: list[str], data: Path, preset_name: str, out: Path, opts:
         dataset_meta = {"folder": str(data), "manifest_sha256": info.manifest_sha256,
                         "software_version": info.software_version,
                         "instances": {name: len(splits[name]) for name in SPLITS}}
+        if info.keeps_other_rope:  # the policy then shows DPN every rope too (app/policy/deri_igp.py)
+            dataset_meta["keeps_other_rope"] = True
         report = {"preset": preset.name, "map_size": preset.map_size, "software_version": software_version(),
                   "dataset": dataset_meta, "nets": {}}
         for net in nets:
             report["nets"][net] = train_net(net, splits, info, preset, opts, ctx, out, dataset_meta, console)
         if ctx.is_main:
             report = _merge_report(out, report)
+            if opts.init_from is not None:
+                _complete_from(opts.init_from, out, report)
             (out / "report.json").write_text(json.dumps(report, indent=2))
             plot_curves(report["nets"], out / "curves.png")
         if ctx.world_size > 1:
