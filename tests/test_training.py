@@ -340,7 +340,7 @@ def test_fine_tuning_starts_from_the_trained_weights(trained, dataset, tmp_path)
     fresh = build_net("dpn", PRESETS["cpu"])
 
     def gap(a, b):
-        return max(float((p - q).abs().max()) for p, q in zip(a.parameters(), b.parameters()))
+        return max(float((p - q).detach().abs().max()) for p, q in zip(a.parameters(), b.parameters()))
 
     assert gap(start, tuned) < 1e-6 < gap(start, fresh)
     # the nets not tuned come along unchanged, so the new folder is one the policy loads
