@@ -466,7 +466,7 @@ def test_dpn_sees_every_rope_only_when_it_learned_so(models_dir, observation, se
     real = deri_igp.encoding.dpn_input
     monkeypatch.setattr(deri_igp.encoding, "dpn_input", lambda depth, labels, *rest: seen.append(labels) or
                         real(depth, labels, *rest))
-    rope_cells = {}
+    rope_cells, own_rope = {}, {}
     for keeps in (False, True):
         policy = make_policy("deri-igp-gip", settings, models_dir)
         dpn_meta = {**policy.models.metadata["dpn"], "dataset": {**policy.models.metadata["dpn"]["dataset"],
@@ -474,10 +474,13 @@ def test_dpn_sees_every_rope_only_when_it_learned_so(models_dir, observation, se
         policy.models = replace(policy.models, metadata={**policy.models.metadata, "dpn": dpn_meta})
         assert policy.models.dpn_sees_every_rope is keeps
         policy.decide(observation)
+        assert policy.last_decision.dropped == 0  # so DPN's batch is M + 1 candidates per agent
         own = np.stack([a.maps.labels for a in policy.last_decision.agents])  # what GPN and PPN saw
+        own_rope[keeps] = own
         per_agent = seen[-1].reshape(len(own), M + 1, *own.shape[1:])[:, 0]
         if not keeps:
             np.testing.assert_array_equal(per_agent, own)
         rope_cells[keeps] = per_agent == ROPE
+    np.testing.assert_array_equal(own_rope[True], own_rope[False])  # GPN and PPN keep their own rope
     assert np.all(rope_cells[False] <= rope_cells[True])
     assert rope_cells[True].sum() - rope_cells[False].sum() >= 10  # the other rope, beyond the box
