@@ -73,7 +73,7 @@ def observe(rig: Rig, settings: Settings, thresholds: ColourThresholds, sink: Fr
             sink(i, frame)
         view = perceive(frame, agent.calibration, thresholds)
         agents.append(AgentObservation(view, agent.calibration.T_world_base, settings.workspace, frame, view.labels,
-                                       agent.calibration, agent.arm.tcp_pose()[:3, 3].copy()))
+                                       agent.calibration, agent.arm.tcp_pose()[:3, 3].copy(), agent.rope_length_m))
         if view.box_base is not None:
             p = transform(agent.calibration.T_world_base, view.box_base[None])[0]
             seen.append((view.box_pixels, p[:2]))

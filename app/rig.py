@@ -30,6 +30,9 @@ class Agent:
     gripper: Gripper
     camera: RGBDCamera
     calibration: AgentCalibration
+    # The rope tied to this agent, from the box to its free end (m): measured once in the lab, the
+    # scenario's in the fake world; None: unknown (the learned policy then does not guard its reach).
+    rope_length_m: float | None = None
 
 
 @dataclass
@@ -108,6 +111,7 @@ class AgentSpec:
     max_speed: float | None = None
     max_acceleration: float | None = None
     workspace: Workspace | None = None
+    rope_length_m: float | None = None  # this agent's rope, box to free end (m); None: not measured
 
 
 @dataclass(frozen=True)
@@ -193,7 +197,7 @@ def _open_hardware_rig(request: RigRequest, settings, seed: int) -> Rig:
         for spec, camera, calibration in zip(specs, cameras, calibrations):
             arm, gripper = open_ur5e_agent(spec.host, motion_guard(settings, spec))
             opened.extend([arm.close, gripper.disconnect])
-            agents.append(Agent(spec.name, arm, gripper, camera, calibration))
+            agents.append(Agent(spec.name, arm, gripper, camera, calibration, spec.rope_length_m))
     except BaseException:
         run_all(list(reversed(opened)), reraise=False)
         raise

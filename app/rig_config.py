@@ -12,6 +12,7 @@ and overrides of the run's settings. configs/rig.example.toml shows every key.
     host = "192.168.1.10"
     camera_serial = "215122251234"
     calibration = "calib/left.json"   # relative to this file (`deri calibrate` writes it)
+    rope_length_m = 3.0           # its rope, from the box to the free end (optional)
     [agents.limits]               # this arm's own caps: max_speed, max_acceleration, workspace
     max_speed = 0.25
 
@@ -38,7 +39,7 @@ from app.workspace import Workspace
 ROBOTS = ("ur5e",)
 CAMERAS = ("d455", "fake")
 TOP_KEYS = ("robot", "camera", "target_xy", "settings", "agents")
-AGENT_KEYS = ("name", "host", "camera_serial", "calibration", "record", "replay", "limits")
+AGENT_KEYS = ("name", "host", "camera_serial", "calibration", "record", "replay", "rope_length_m", "limits")
 LIMIT_KEYS = ("max_speed", "max_acceleration", "workspace")
 
 
@@ -172,7 +173,8 @@ def _agent(where: _Where, i: int, raw: Any, settings: Settings, folder: Path) ->
         workspace = _override(where, settings.workspace, limits["workspace"], f"{prefix}.limits.workspace")
     return AgentSpec(name=text["name"] or f"agent{i}", host=text["host"], camera_serial=text["camera_serial"],
                      calibration=text["calibration"], record=text["record"], replay=text["replay"],
-                     max_speed=speed, max_acceleration=acceleration, workspace=workspace)
+                     max_speed=speed, max_acceleration=acceleration, workspace=workspace,
+                     rope_length_m=_positive(where, f"{prefix}.rope_length_m", raw.get("rope_length_m")))
 
 
 def _positive(where: _Where, key: str, value: Any) -> float | None:

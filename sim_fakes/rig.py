@@ -105,6 +105,7 @@ def _build_rig(request: RigRequest, seed: int, settings, specs: list[AgentSpec |
                     gripper=gripper,
                     camera=FakeRGBDCamera(world, renderer, i, seed=seed * 1000 + i, appearance=appearance),
                     calibration=AgentCalibration(T_base_camera(), world.T_world_base[i]),
+                    rope_length_m=scenario.rope_lengths[i],
                 )
             )
         monitors, human = [], None

@@ -14,7 +14,7 @@ from app.perception.maps import MapConfig, SRPMWindow, ground_to_map_pixel
 from app.perception.segmentation import ColourThresholds
 from app.policy.checkpoints import save_untrained_models
 from app.policy.deri_igp import (
-    METHOD_OPTIONS, DeRiIGP, PullReach, make_policy, plot_decision, rope_meets_band, score_outcomes,
+    METHOD_OPTIONS, DeRiIGP, PullReach, Tether, make_policy, plot_decision, rope_meets_band, score_outcomes,
 )
 from app.policy.registry import METHODS, get_method
 from app.policy.subgoals import plan_gip, plan_lgp
@@ -36,13 +36,16 @@ def models_dir(tmp_path_factory):
     return save_untrained_models(tmp_path_factory.mktemp("models"), seed=7)
 
 
+OBS_SEED = 3  # the observation's fake episode
+
+
 @pytest.fixture(scope="module")
 def observation():
     from app.rig import RigRequest, open_episode
     from app.settings import Settings
 
     settings = Settings()
-    rig = open_episode(RigRequest(fake=True, n_agents=2), settings, seed=3)
+    rig = open_episode(RigRequest(fake=True, n_agents=2), settings, seed=OBS_SEED)
     try:
         for agent in rig.agents:
             retreat(agent.arm, settings)
@@ -380,6 +383,44 @@ def test_selection_sets_aside_candidates_that_strand_their_rope():
     assert finishing.keeps_grasp[0] and int(np.argmin(finishing.scores)) == 0
     alone = score_outcomes(maps[:1], goal.mask[None], [win], [np.eye(4)], TARGET, BOX_XY, pulls[:1], [BAND], 0.1)
     assert np.isfinite(alone.scores[0])  # when every candidate strands its rope, they all compete again
+
+
+# the other agent's rope: its free end in BAND, 0.5 m ahead of the origin, 2.8 m of rope to a box 2.5 m away
+OTHER_ROPE = Tether(agent=1, end_world=np.array([0.5, 0.0]), length_m=2.8, band_world=BAND)
+
+
+def test_a_rope_end_is_dragged_only_once_the_box_is_further_than_the_rope_is_long():
+    assert OTHER_ROPE.holds(BOX_XY)  # 2.5 m: slack, the end lies where it is
+    assert OTHER_ROPE.holds(np.array([3.3, 0.0]))  # 2.8 m: just taut
+    assert OTHER_ROPE.holds(np.array([3.4, 0.0]))  # 2.9 m: the end dragged 0.1 m, to 0.6 m: the band's edge
+    assert not OTHER_ROPE.holds(np.array([3.6, 0.0]))  # dragged to 0.8 m: out of reach
+    # sideways it is dragged along its line to the box, out of the band's side
+    assert not OTHER_ROPE.holds(np.array([0.5, 3.2]))  # the end dragged 0.4 m, to y = 0.4: beside the band
+
+
+def test_selection_sets_aside_candidates_that_strand_another_agents_rope():
+    # the other agent stands beyond the box's side: its band 2.4-2.6 m along y, its rope end at (3, 2.5)
+    side_band = BAND[:, ::-1] * np.array([1.0, -1.0]) + np.array([3.0, 3.0])
+    side_rope = Tether(agent=1, end_world=np.array([3.0, 2.5]), length_m=2.6, band_world=side_band)
+    win = SRPMWindow(BOX_XY, MapConfig())
+    goal = plan_gip(win, TARGET, 0.85)
+    dragging = np.array([2.5, -0.8])  # 3.34 m from that end: it would be dragged 0.74 m, out of the band
+    maps = np.stack([win.blob(IN_REGION[None]), win.blob(dragging[None])])
+    args = (maps, np.stack([goal.mask] * 2), [win] * 2, [np.eye(4)] * 2, TARGET, BOX_XY, np.array([[2.0, 0.0]] * 2),
+            [None, None], 0.1)
+    assert side_rope.holds(BOX_XY) and side_rope.holds(IN_REGION) and not side_rope.holds(dragging)
+    free = score_outcomes(*args, agents=np.array([0, 0]))
+    assert list(free.keeps_grasp) == [True, True]
+    guarded = score_outcomes(*args, agents=np.array([0, 0]), tethers=[side_rope])
+    assert list(guarded.keeps_grasp) == [True, False] and np.isinf(guarded.scores[1])
+    own = score_outcomes(*args, agents=np.array([0, 1]), tethers=[side_rope])  # agent 1's own pull: not this rule
+    assert list(own.keeps_grasp) == [True, True]
+
+
+def test_the_fake_world_tells_the_policy_each_ropes_length(observation):
+    from sim_fakes.scenario import draw_scenario
+
+    assert [a.rope_length_m for a in observation.agents] == pytest.approx(list(draw_scenario(OBS_SEED).rope_lengths))
 
 
 # -- step 8: the box between two opposite agents (at the origin and 6 m ahead), the target 0.4 m aside

@@ -198,6 +198,7 @@ def test_the_world_decides_whether_the_fingers_closed_on_a_rope(robot, settings)
      "settings.workspace.box_max"),
     ('robot = "ur5e"\n[[agents]]\nhost = "127.0.0.2"\n[agents.limits]\nmax_speed = "fast"\n',
      "agents[0].limits.max_speed"),
+    ('robot = "ur5e"\n[[agents]]\nhost = "127.0.0.2"\nrope_length_m = -3.0\n', "agents[0].rope_length_m"),
     ('camera = "d435"\n[[agents]]\nhost = "127.0.0.2"\n', "camera"),
     ('robot = "ur5e"\n[[agents]]\nhost = "127.0.0.2"\n[[agents]]\nhost = "127.0.0.2"\n', "agents[1].host"),
     ('robot = "ur5e"\nhost 127.0.0.2\n', "line 2"),  # not TOML: tomllib's line and column
@@ -242,6 +243,7 @@ def test_the_example_rig_config_loads_with_its_limits():
     assert config.robot == "ur5e" and len(config.agents) == 2
     assert config.agents[0].max_speed is not None and config.agents[0].workspace is not None
     assert config.agents[0].calibration.endswith(".json") and config.target_xy is not None
+    assert [a.rope_length_m for a in config.agents] == [3.0, 3.5]
 
 
 def test_an_unreachable_host_is_one_line_naming_it():

@@ -47,6 +47,12 @@ One decision, for all agents at once:
    its rope fall out of reach); there the rule took deri-igp-gip from 38 to 44 of 50 in goal-reaching
    (runs/eval-goal-v7, -v8). Before s kept only the agent's own rope it cost successes instead
    (21 against 30 of 50): DPN's predicted boxes were too poor for the rope's line through them.
+   The other agents' ropes are guarded too, where their lengths are known (the rig config's
+   rope_length_m; the scenario's in the fake world): a pull that takes the box further from another
+   agent's rope end than the rope is long drags that end towards the box (Tether), and a candidate
+   that would drag it out of that agent's band strands it. Without this, 11 of deri-igp-gip's 16
+   goal-reaching failures on seeds 13000-13099 and 8 of 18 on 14000-14099 had one agent lose its
+   rope that way, the other left to pull the box only away from the target; with it, 1 of 12 on 13000.
 7. No pull predicted to do harm near the goal (our addition). Within the success distance a pull
    must be predicted to bring the box nearer than it is now by more than a pixel of the window, or
    the policy takes no action (Decision.declined) and the episode ends with the box where the task
@@ -423,18 +429,35 @@ class DeRiIGP(Policy):
         needed = self.options.grasp != "held"
         proposals = list({id(p): p for p, _, _ in rows}.values())  # once per agent, not per candidate
         bands = {id(p): self._band_world(p) if needed else None for p in proposals}
+        box = np.asarray(obs.box_world, dtype=float)
+        tethers = [t for t in (self._tether(p, bands[id(p)], box) for p in proposals) if t is not None] if needed else []
         result = score_outcomes(maps, np.stack([p.subgoal.mask for p, _, _ in rows]),
                                 [p.maps.window for p, _, _ in rows], [p.agent.T_world_base for p, _, _ in rows],
                                 np.asarray(obs.target_world, dtype=float), np.asarray(obs.box_world, dtype=float),
                                 np.stack([p.agent.to_world(q)[:2] for p, q, _ in rows]),
                                 [bands[id(p)] for p, _, _ in rows], self.settings.stop_distance,
                                 PullReach(np.array([p.agent.base_xy_world for p in proposals]), self.pull_reach),
-                                self.settings.success_distance)
+                                self.settings.success_distance, np.array([p.index for p, _, _ in rows]), tethers)
         candidates = [Candidate(p.index, p.grasp, p.grasp_pixel, p.start, q, proposed, result.rc[k],
                                 result.world[k], bool(result.in_region[k]), bool(result.keeps_grasp[k]),
                                 float(result.scores[k]))
                       for k, (p, q, proposed) in enumerate(rows)]
         return candidates, result
+
+    def _tether(self, p: _Proposal, band_world: np.ndarray, box_world: np.ndarray) -> Tether | None:
+        """The agent's rope as step 6 guards it against the other agents' pulls: its free end is the
+        own-rope cell of s nearest the base. None when the rope's length is not known or its rope
+        does not meet the band now (there is no grasp to keep)."""
+        length = p.agent.rope_length_m
+        if length is None:
+            return None
+        ground = cell_ground_points(p.agent.frame.intrinsics, p.agent.calibration, self.config.size)[p.maps.labels == ROPE]
+        ground = ground[np.all(np.isfinite(ground), axis=1)]
+        if len(ground) == 0:
+            return None
+        end = p.agent.to_world(ground[np.argmin(np.linalg.norm(ground[:, :2], axis=1))])[:2]
+        tether = Tether(p.index, end, float(length), band_world)
+        return tether if tether.holds(box_world) else None
 
     def _band_world(self, p: _Proposal) -> np.ndarray:
         """The agent's grasp band less its outer REGRASP_INSET_M, world x, y."""
@@ -460,10 +483,12 @@ class Scores:
 def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow], T_world_base: list[np.ndarray],
                    target_world: np.ndarray, box_world: np.ndarray, pulls_world: np.ndarray | None = None,
                    bands_world: list[np.ndarray | None] | None = None, stop_distance: float = 0.0,
-                   lookahead: PullReach | None = None, success_distance: float = 0.0) -> Scores:
+                   lookahead: PullReach | None = None, success_distance: float = 0.0,
+                   agents: np.ndarray | None = None, tethers: list[Tether] = ()) -> Scores:
     """Steps 5 to 8 of the module's note, on DPN's (B, w, w) outcome maps and each candidate's region
     mask; `pulls_world` (B, 2) and `bands_world` (per candidate its agent's grasp band, world x, y; None:
-    no next grasp needed) for step 6, which is skipped without them; step 8 only with `lookahead`."""
+    no next grasp needed) for step 6, which is skipped without them, and with `agents` (B,) (each
+    candidate's acting agent) the other agents' `tethers`; step 8 only with `lookahead`."""
     now = float(np.linalg.norm(box_world - target_world))
     full_rc, full_peak = peak_positions(maps)
     region_rc, region_peak = peak_positions(maps * masks)
@@ -478,7 +503,11 @@ def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow
     keeps = np.ones(len(maps), dtype=bool)
     if pulls_world is not None and bands_world is not None:
         keeps = np.array([band is None or rope_meets_band(pulls_world[k], full_world[k], band)
-                          for k, band in enumerate(bands_world)]) | (d_full < stop_distance)
+                          for k, band in enumerate(bands_world)])
+        for t in tethers if agents is not None else ():
+            others = agents != t.agent
+            keeps[others] &= np.array([t.holds(b) for b in full_world[others]], dtype=bool)
+        keeps |= d_full < stop_distance
     eligible = keeps if keeps.any() else np.ones_like(keeps)
     d_region = np.where(in_region, np.linalg.norm(region_world - target_world, axis=1), np.inf)
     # progress finer than a pixel of the window is no prediction of progress (a no-move outcome read
@@ -500,6 +529,26 @@ def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow
     # it the least harmful pull goes ahead, since ending there is a certain failure.
     declined = now < success_distance and bool(scores[best] > now - windows[best].resolution)
     return Scores(full_rc, full_world, in_region, keeps, scores, False, declined=declined)
+
+
+@dataclass(frozen=True)
+class Tether:
+    """An agent's rope, tied to the box, as another agent's pull may drag it (step 6): it lies slack
+    from the box to its free end, which stays put while the box comes no further from it than the
+    rope's length, and beyond that is dragged along the straight line towards the box."""
+
+    agent: int
+    end_world: np.ndarray  # (2,) the free end now
+    length_m: float
+    band_world: np.ndarray  # (k, 2) the agent's grasp band less its inset, as step 6 has it
+
+    def holds(self, box_world: np.ndarray) -> bool:
+        """Whether the rope still meets the grasp band with the box at `box_world`."""
+        box = np.asarray(box_world, dtype=float)
+        away = self.end_world - box
+        distance = float(np.linalg.norm(away))
+        end = self.end_world if distance <= self.length_m else box + away * (self.length_m / distance)
+        return rope_meets_band(end, box, self.band_world)
 
 
 @dataclass(frozen=True)
