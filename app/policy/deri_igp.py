@@ -456,8 +456,7 @@ class DeRiIGP(Policy):
         if len(ground) == 0:
             return None
         end = p.agent.to_world(ground[np.argmin(np.linalg.norm(ground[:, :2], axis=1))])[:2]
-        tether = Tether(p.index, end, float(length), band_world)
-        return tether if tether.holds(box_world) else None
+        return Tether.now(p.index, end, float(length), band_world, box_world)
 
     def _band_world(self, p: _Proposal) -> np.ndarray:
         """The agent's grasp band less its outer REGRASP_INSET_M, world x, y."""
@@ -541,6 +540,18 @@ class Tether:
     end_world: np.ndarray  # (2,) the free end now
     length_m: float
     band_world: np.ndarray  # (k, 2) the agent's grasp band less its inset, as step 6 has it
+
+    @staticmethod
+    def now(agent: int, end_world: np.ndarray, length_m: float, band_world: np.ndarray,
+            box_world: np.ndarray) -> Tether | None:
+        """The rope as it lies now; None when it does not meet the band now (no grasp to keep)."""
+        # The rope is tied to the box's rim, not its centre, and a measured length is not exact: a
+        # taut rope's end may already lie a little further from the box than its length (seed 16018:
+        # 2.91 m with 2.86 m of rope), which must not read as dragged.
+        end = np.asarray(end_world, dtype=float)
+        length = max(float(length_m), float(np.linalg.norm(end - np.asarray(box_world, dtype=float))))
+        tether = Tether(agent, end, length, np.asarray(band_world, dtype=float))
+        return tether if tether.holds(box_world) else None
 
     def holds(self, box_world: np.ndarray) -> bool:
         """Whether the rope still meets the grasp band with the box at `box_world`."""
@@ -703,7 +714,7 @@ def plot_decision(decision: Decision, path: Path) -> None:
             row[1].plot(chosen.predicted_rc[1], chosen.predicted_rc[0], "o", mfc="none", mec="red", markersize=12)
         row[1].set_xlim(-0.5, a.maps.srpm.shape[1] - 0.5)
         row[1].set_ylim(a.maps.srpm.shape[0] - 0.5, -0.5)
-        row[1].set_title("S-RPM: region, subgoal (*), pulls (+), predictions (o); grey: strands the rope",
+        row[1].set_title("S-RPM: region, subgoal (*), pulls (+), predictions (o); grey: strands a rope",
                          fontsize=9)
         k = min((k for k, c in enumerate(decision.candidates) if c.agent == a.agent),
                 key=lambda k: decision.candidates[k].score)
