@@ -394,12 +394,12 @@ def test_a_rope_end_is_dragged_only_once_the_box_is_further_than_the_rope_is_lon
     assert OTHER_ROPE.holds(np.array([3.3, 0.0]))  # 2.8 m: just taut
     assert OTHER_ROPE.holds(np.array([3.4, 0.0]))  # 2.9 m: the end dragged 0.1 m, to 0.6 m: the band's edge
     assert not OTHER_ROPE.holds(np.array([3.6, 0.0]))  # dragged to 0.8 m: out of reach
-    # sideways it is dragged along its line to the box, out of the band's side
+    # sideways it is dragged along its line to the box: 0.4 m, to y = 0.4, beside the band
     assert not OTHER_ROPE.holds(np.array([0.5, 3.2]))
     # a taut rope's end a little further than the stated length (tied at the rim): dragged only from there
     taut = Tether.now(1, np.array([0.5, 0.0]), 2.4, BAND, BOX_XY)
     assert taut.length_m == pytest.approx(2.5) and taut.holds(np.array([3.05, 0.0]))
-    assert Tether.now(1, np.array([0.9, 0.0]), 2.8, BAND, BOX_XY) is None  # its end out of the band: no grasp  # the end dragged 0.4 m, to y = 0.4: beside the band
+    assert Tether.now(1, np.array([0.9, 0.0]), 2.8, BAND, BOX_XY) is None  # its end out of the band: no grasp
 
 
 def test_selection_sets_aside_candidates_that_strand_another_agents_rope():

@@ -50,11 +50,11 @@ One decision, for all agents at once:
    The other agents' ropes are guarded too, where their lengths are known (the rig config's
    rope_length_m; the scenario's in the fake world): a pull that takes the box further from another
    agent's rope end than the rope is long drags that end towards the box (Tether), and a candidate
-   that would drag it out of that agent's band strands it. Without this, 11 of deri-igp-gip's 16
-   goal-reaching failures on seeds 13000-13099 and 8 of 18 on 14000-14099 had one agent lose its
-   rope that way, the other left to pull the box only away from the target. With it deri-igp-gip
-   reached 88 instead of 84 of 100 on 13000-13099 (3 of its 12 failures lost a rope, to either
-   agent's pull), 92 instead of 91 on 15000-15099 and 86 instead of 84 on 16000-16099 (runs/tether2-*).
+   that would drag it out of that agent's band strands it. Without this, more than half the goal-reaching
+   failures had one agent without rope in reach (decisions with the other agent's candidates only),
+   that one left to pull the box only away from the target: 10 of 16 on seeds 13000-13099, 5 of 9 on 15000-15099,
+   7 of 16 on 16000-16099 and 5 of 7 on 17000-17099. With it, 3 of 12, 1 of 8, 3 of 14 and 2 of 3,
+   and deri-igp-gip reached 88, 92, 86 and 97 of 100 there instead of 84, 91, 84 and 93.
 7. No pull predicted to do harm near the goal (our addition). Within the success distance a pull
    must be predicted to bring the box nearer than it is now by more than a pixel of the window, or
    the policy takes no action (Decision.declined) and the episode ends with the box where the task
