@@ -478,6 +478,33 @@ def test_the_look_ahead_leaves_predicted_progress_alone():
     np.testing.assert_array_equal(ahead.scores, score_outcomes(*args).scores)
 
 
+# -- step 9: the agent at the origin, the box 3 m ahead, the target 1.5 m ahead: a pull towards the agent
+# -- that overshoots the target leaves the box where the agent can only pull it further away
+OVERSHOT, SHORT = np.array([1.1, 0.0]), np.array([2.0, 0.0])  # 0.4 m and 0.5 m from the target
+
+
+def test_progress_that_lands_in_a_dead_end_is_set_aside():
+    near = np.array([1.5, 0.0])
+    win = SRPMWindow(BOX_XY, MapConfig())
+    goal = plan_lgp(win, near)
+    maps = np.stack([win.blob(np.asarray(p)[None]) for p in (OVERSHOT, SHORT)])
+    args = (maps, np.stack([goal.mask] * 2), [win] * 2, [np.eye(4)] * 2, near, BOX_XY)
+    alone = PullReach(np.array([[0.0, 0.0]]), 0.77)
+    assert alone.nearest(OVERSHOT, near) == pytest.approx(0.4)  # from there every pull goes away
+    assert alone.nearest(SHORT, near) < 0.05  # from there the next pull can reach the target
+    plain = score_outcomes(*args, success_distance=0.2)
+    assert plain.on_region and int(np.argmin(plain.scores)) == 0  # without the look-ahead: the nearer landing
+    ahead = score_outcomes(*args, lookahead=alone, success_distance=0.2)
+    assert ahead.on_region and int(np.argmin(ahead.scores)) == 1 and np.isinf(ahead.scores[0])
+    assert ahead.scores[1] == pytest.approx(0.5, abs=0.01)
+    # a landing well inside the success distance is no dead end: the episode can end there
+    assert int(np.argmin(score_outcomes(*args, lookahead=alone, success_distance=0.5).scores)) == 0
+    # when every progress candidate lands in a dead end, they all stay in the running
+    only = score_outcomes(maps[:1], np.stack([goal.mask]), [win], [np.eye(4)], near, BOX_XY,
+                          lookahead=alone, success_distance=0.2)
+    assert only.on_region and only.scores[0] == pytest.approx(0.4, abs=0.01)
+
+
 def test_pull_samples_spread_with_the_run_settings_variance(models_dir, settings):
     start, eta = np.array([0.5, 0.3, settings.grasp_height]), np.array([0.5, -0.1, settings.pull_height])
     spread = {}

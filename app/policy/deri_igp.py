@@ -76,6 +76,14 @@ One decision, for all agents at once:
    beats what one pull from where the box is could reach by more than a pixel, the best is executed
    (Decision.set_up). Not within the success distance, where step 7 already ends the episode. On seeds
    7000-7049 this took deri-igp-gip from 42 to 48 of 50 (runs/base7000, runs/look2-7000).
+9. No landing in a dead end (our addition). A progress candidate whose predicted box lies outside the
+   success distance, less DPN's median error (DEAD_END_MARGIN_M), and from where no single pull by
+   any agent could get nearer by a pixel (PullReach, as in step 8) is set aside while another
+   progress candidate remains. Such a landing ends the episode as a failure even where DPN is right:
+   a pull towards an agent that overshoots the target leaves the box where that agent can only pull
+   it further away, and the policy repeats pulls that do nothing until rule (ii) or the step limit
+   ends it (seeds 13011: a landing predicted at 0.19 m from the target came to rest at 0.217 m;
+   13028: predicted 0.23 m). On seeds 13000-13099 this took deri-igp-gip from 88 to 90 of 100.
 
 DeRi-Bot (grasp None): each gripper already holds its rope's end; there is no GPN. The held end (the
 tool centre point) is the pull's start and, drawn into s, the grasp pixel PPN and DPN see; the same
@@ -123,6 +131,8 @@ GRASP_SOURCES = ("gpn", "random", "held")
 # moved it 0.35-0.8 m (runs/base7000, seeds 7000-7049); this stays below most of them.
 LOOKAHEAD_MOVE_M = 0.5
 LOOKAHEAD_DIRECTIONS = 31  # pull directions sampled across each agent's cone
+DEAD_END_MARGIN_M = 0.05  # DPN's median error on executed pulls (0.050-0.058 m): a landing predicted
+# this far inside the success distance may still end outside it
 
 
 @dataclass(frozen=True)
@@ -514,7 +524,15 @@ def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow
     d_region = np.where(in_region, np.linalg.norm(region_world - target_world, axis=1), np.inf)
     # progress finer than a pixel of the window is no prediction of progress (a no-move outcome read
     # at the region's apex comes out a fraction of a pixel nearer)
-    progress = eligible & (d_region < now - np.array([win.resolution for win in windows]))
+    pixel = np.array([win.resolution for win in windows])
+    progress = eligible & (d_region < now - pixel)
+    if progress.any() and lookahead is not None:
+        # step 9: a landing outside the success distance (less DPN's error) from which no single pull
+        # gets nearer is a dead end; set it aside while a progress candidate that is none remains
+        onward = lookahead.nearest_all(np.where(in_region[:, None], region_world, full_world), target_world)
+        dead = (d_region >= success_distance - DEAD_END_MARGIN_M) & (onward > d_region - pixel)
+        if (progress & ~dead).any():
+            progress &= ~dead
     if progress.any():
         return Scores(np.where(in_region[:, None], region_rc, full_rc),
                       np.where(in_region[:, None], region_world, full_world), in_region, keeps,
