@@ -375,13 +375,14 @@ def test_selection_sets_aside_candidates_that_strand_their_rope():
     maps = np.stack([win.blob(np.array([[2.0, 0.0]])), win.blob(IN_REGION[None])])  # the first gets nearer
     pulls = np.array([[-0.3, -0.7], [-0.3, 0.0]])  # but leaves its rope aside of the band
     args = (maps, np.stack([goal.mask] * 2), [win] * 2, [np.eye(4)] * 2, TARGET, BOX_XY, pulls)
-    kept = score_outcomes(*args, [BAND, BAND], stop_distance=0.1)
+    kept = score_outcomes(*args, [BAND, BAND], success_distance=0.1)
     assert list(kept.keeps_grasp) == [False, True] and int(np.argmin(kept.scores)) == 1
     assert np.isinf(kept.scores[0])
     assert int(np.argmin(score_outcomes(*args, [None, None]).scores)) == 0  # a held rope needs no next grasp
-    finishing = score_outcomes(*args, [BAND, BAND], stop_distance=1.5)  # the first ends the episode: it may
+    finishing = score_outcomes(*args, [BAND, BAND], success_distance=1.5)  # the first lands within it: it may
     assert finishing.keeps_grasp[0] and int(np.argmin(finishing.scores)) == 0
-    alone = score_outcomes(maps[:1], goal.mask[None], [win], [np.eye(4)], TARGET, BOX_XY, pulls[:1], [BAND], 0.1)
+    alone = score_outcomes(maps[:1], goal.mask[None], [win], [np.eye(4)], TARGET, BOX_XY, pulls[:1], [BAND],
+                           success_distance=0.1)
     assert np.isfinite(alone.scores[0])  # when every candidate strands its rope, they all compete again
 
 
@@ -411,7 +412,7 @@ def test_selection_sets_aside_candidates_that_strand_another_agents_rope():
     dragging = np.array([2.5, -0.8])  # 3.34 m from that end: it would be dragged 0.74 m, out of the band
     maps = np.stack([win.blob(IN_REGION[None]), win.blob(dragging[None])])
     args = (maps, np.stack([goal.mask] * 2), [win] * 2, [np.eye(4)] * 2, TARGET, BOX_XY, np.array([[2.0, 0.0]] * 2),
-            [None, None], 0.1)
+            [None, None])
     assert side_rope.holds(BOX_XY) and side_rope.holds(IN_REGION) and not side_rope.holds(dragging)
     free = score_outcomes(*args, agents=np.array([0, 0]))
     assert list(free.keeps_grasp) == [True, True]

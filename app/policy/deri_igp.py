@@ -40,7 +40,12 @@ One decision, for all agents at once:
    the ground cells its camera sees that the arm can grasp (what r marks when rope lies there). After
    a pull the rope lies roughly straight from the released pull point to the box, so a candidate whose
    segment from pull point to predicted box misses the band (less its outer REGRASP_INSET_M)
-   strands its rope, unless it is predicted to end the episode (within the stop distance). Without
+   strands its rope, unless it is predicted to leave the box within the success distance: there the
+   episode may end a success with no next grasp (step 7 makes no pull there that is not predicted to
+   get nearer). That exemption first held only within the stop distance (0.1 m); then the policy
+   repeated pulls that did nothing beside a pull predicted to reach 0.18 m that it had set aside
+   (seed 16081), and widening it took deri-igp-gip from 92, 90 and 86 to 95, 94 and 92 of 100 on
+   seeds 12000-12099, 13000-13099 and 14000-14099. Without
    this, distant acquisition stalled: sideways pulls left the rope beyond the band, at 0.8 m from the
    base where the arm's grasps end at 0.75 m, and the episode ended with no feasible action. In the
    two-agent tasks every failure left one agent or both without a grasp (an agent's small pull let
@@ -447,7 +452,7 @@ class DeRiIGP(Policy):
                                 [p.maps.window for p, _, _ in rows], [p.agent.T_world_base for p, _, _ in rows],
                                 np.asarray(obs.target_world, dtype=float), box,
                                 np.stack([p.agent.to_world(q)[:2] for p, q, _ in rows]),
-                                [bands[id(p)] for p, _, _ in rows], self.settings.stop_distance,
+                                [bands[id(p)] for p, _, _ in rows],
                                 PullReach(np.array([p.agent.base_xy_world for p in proposals]), self.pull_reach),
                                 self.settings.success_distance, np.array([p.index for p, _, _ in rows]),
                                 [t for t in tethers if t is not None])
@@ -494,7 +499,7 @@ class Scores:
 
 def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow], T_world_base: list[np.ndarray],
                    target_world: np.ndarray, box_world: np.ndarray, pulls_world: np.ndarray | None = None,
-                   bands_world: list[np.ndarray | None] | None = None, stop_distance: float = 0.0,
+                   bands_world: list[np.ndarray | None] | None = None,
                    lookahead: PullReach | None = None, success_distance: float = 0.0,
                    agents: np.ndarray | None = None, tethers: list[Tether] = ()) -> Scores:
     """Steps 5 to 8 of the module's note, on DPN's (B, w, w) outcome maps and each candidate's region
@@ -519,7 +524,7 @@ def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow
         for t in tethers if agents is not None else ():
             others = agents != t.agent
             keeps[others] &= np.array([t.holds(b) for b in full_world[others]], dtype=bool)
-        keeps |= d_full < stop_distance
+        keeps |= d_full < success_distance  # the episode may end there a success, with no next grasp
     eligible = keeps if keeps.any() else np.ones_like(keeps)
     d_region = np.where(in_region, np.linalg.norm(region_world - target_world, axis=1), np.inf)
     # progress finer than a pixel of the window is no prediction of progress (a no-move outcome read
