@@ -88,7 +88,8 @@ One decision, for all agents at once:
    a pull towards an agent that overshoots the target leaves the box where that agent can only pull
    it further away, and the policy repeats pulls that do nothing until rule (ii) or the step limit
    ends it (seeds 13011: a landing predicted at 0.19 m from the target came to rest at 0.217 m;
-   13028: predicted 0.23 m). On seeds 13000-13099 this took deri-igp-gip from 88 to 90 of 100.
+   13028: predicted 0.23 m). On seeds 13000-13099 this took deri-igp-gip from 88 to 90 of 100; on
+   15000-17099 it left the counts as they were.
 
 DeRi-Bot (grasp None): each gripper already holds its rope's end; there is no GPN. The held end (the
 tool centre point) is the pull's start and, drawn into s, the grasp pixel PPN and DPN see; the same
