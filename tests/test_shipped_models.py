@@ -44,10 +44,11 @@ def test_a_fake_run_with_the_learned_policy_weighs_eleven_candidates_per_agent(t
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
 
 
-def test_a_run_ends_without_a_pull_predicted_only_to_do_harm(tmp_path):
-    """Seed 2049 with the shipped models: after two pulls the box lies 0.16 m from the target and the
-    only agent with rope in reach has pulls that DPN says drag it away (0.5 m), so none is made. If
-    the models are retrained, find another such seed with `deri eval` (reason settled)."""
+def test_a_run_ends_without_a_pull_not_predicted_to_get_nearer(tmp_path):
+    """Seed 2049 with the shipped models: after two pulls the box lies 0.16 m from the target, within
+    the success distance, and the only agent with rope in reach has no pull that DPN predicts brings
+    it nearer by more than a pixel of the S-RPM window, so none is made (step 7). If the models are
+    retrained, find another such seed with `deri eval` (reason settled)."""
     env = dict(os.environ, MUJOCO_GL="egl")
     done = subprocess.run([sys.executable, "-c", "from app.cli import main; main()", "run", "--fake",
                            "--policy", "deri-igp-gip", "--seed", "2049", "--out", str(tmp_path)],
@@ -60,7 +61,10 @@ def test_a_run_ends_without_a_pull_predicted_only_to_do_harm(tmp_path):
     assert declined["type"] == "no-action" and declined["decision"]["declined"]
     box, target = declined["decision"]["box_world"], events[-3]["target"]
     now = ((box[0] - target[0]) ** 2 + (box[1] - target[1]) ** 2) ** 0.5
-    assert declined["decision"]["chosen"]["score"] > now  # even its best pull was predicted to do harm
+    window = load_models(DEFAULT_MODELS).map_config
+    pixel = window.srpm_window_m / window.size
+    assert now < Settings().success_distance
+    assert declined["decision"]["chosen"]["score"] > now - pixel  # even its best pull gains less than a pixel
 
 
 def test_the_learned_policy_gives_onnxruntime_the_threads_it_may_use_and_torch_one(monkeypatch):
