@@ -87,7 +87,7 @@ One decision, for all agents at once:
    progress candidate remains. Such a landing ends the episode as a failure even where DPN is right:
    a pull towards an agent that overshoots the target leaves the box where that agent can only pull
    it further away, and the policy repeats pulls that do nothing until rule (ii) or the step limit
-   ends it (seeds 13011: a landing predicted at 0.19 m from the target came to rest at 0.217 m;
+   ends it (seed 13011: a landing predicted at 0.19 m from the target came to rest at 0.217 m;
    13028: predicted 0.23 m). On seeds 13000-13099 this took deri-igp-gip from 88 to 90 of 100; on
    15000-17099 it left the counts as they were.
 
@@ -170,7 +170,7 @@ class Candidate:
     predicted_rc: np.ndarray  # (row, col) of the reading used for the score, in the agent's S-RPM window
     predicted_world: np.ndarray  # (2,) the same point, world frame
     in_region: bool
-    keeps_grasp: bool  # the rope it leaves passes the agent's grasp band (or the episode ends with it)
+    keeps_grasp: bool  # the rope it leaves passes the agent's grasp band (or it lands within the success distance)
     score: float  # predicted box-target distance the selection compares; inf: not in the running
 
 
@@ -503,10 +503,10 @@ def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow
                    bands_world: list[np.ndarray | None] | None = None,
                    lookahead: PullReach | None = None, success_distance: float = 0.0,
                    agents: np.ndarray | None = None, tethers: list[Tether] = ()) -> Scores:
-    """Steps 5 to 8 of the module's note, on DPN's (B, w, w) outcome maps and each candidate's region
+    """Steps 5 to 9 of the module's note, on DPN's (B, w, w) outcome maps and each candidate's region
     mask; `pulls_world` (B, 2) and `bands_world` (per candidate its agent's grasp band, world x, y; None:
     no next grasp needed) for step 6, which is skipped without them, and with `agents` (B,) (each
-    candidate's acting agent) the other agents' `tethers`; step 8 only with `lookahead`."""
+    candidate's acting agent) the other agents' `tethers`; steps 8 and 9 only with `lookahead`."""
     now = float(np.linalg.norm(box_world - target_world))
     full_rc, full_peak = peak_positions(maps)
     region_rc, region_peak = peak_positions(maps * masks)
