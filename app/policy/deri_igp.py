@@ -448,15 +448,14 @@ class DeRiIGP(Policy):
         proposals = list({id(p): p for p, _, _ in rows}.values())  # once per agent, not per candidate
         bands = {id(p): self._band_world(p) if needed else None for p in proposals}
         box = np.asarray(obs.box_world, dtype=float)
-        tethers = [self._tether(p, bands[id(p)], box) for p in proposals] if needed else []
+        tethers = [t for t in (self._tether(p, bands[id(p)], box) for p in proposals) if t is not None] if needed else []
         result = score_outcomes(maps, np.stack([p.subgoal.mask for p, _, _ in rows]),
                                 [p.maps.window for p, _, _ in rows], [p.agent.T_world_base for p, _, _ in rows],
                                 np.asarray(obs.target_world, dtype=float), box,
                                 np.stack([p.agent.to_world(q)[:2] for p, q, _ in rows]),
                                 [bands[id(p)] for p, _, _ in rows],
                                 PullReach(np.array([p.agent.base_xy_world for p in proposals]), self.pull_reach),
-                                self.settings.success_distance, np.array([p.index for p, _, _ in rows]),
-                                [t for t in tethers if t is not None])
+                                self.settings.success_distance, np.array([p.index for p, _, _ in rows]), tethers)
         candidates = [Candidate(p.index, p.grasp, p.grasp_pixel, p.start, q, proposed, result.rc[k],
                                 result.world[k], bool(result.in_region[k]), bool(result.keeps_grasp[k]),
                                 float(result.scores[k]))
@@ -535,7 +534,7 @@ def score_outcomes(maps: np.ndarray, masks: np.ndarray, windows: list[SRPMWindow
     if progress.any() and lookahead is not None:
         # step 9: a landing outside the success distance (less DPN's error) from which no single pull
         # gets nearer is a dead end; set it aside while a progress candidate that is none remains
-        onward = lookahead.nearest_all(np.where(in_region[:, None], region_world, full_world), target_world)
+        onward = lookahead.nearest_all(region_world, target_world)  # progress candidates are all in region
         dead = (d_region >= success_distance - DEAD_END_MARGIN_M) & (onward > d_region - pixel)
         if (progress & ~dead).any():
             progress &= ~dead
