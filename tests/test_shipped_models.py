@@ -5,8 +5,10 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import torch
 
+from app.perception.maps import SRPMWindow
 from app.policy.checkpoints import load_models
 from app.policy.deri_igp import make_policy
 from app.policy.registry import DEFAULT_MODELS
@@ -61,8 +63,7 @@ def test_a_run_ends_without_a_pull_not_predicted_to_get_nearer(tmp_path):
     assert declined["type"] == "no-action" and declined["decision"]["declined"]
     box, target = declined["decision"]["box_world"], events[-3]["target"]
     now = ((box[0] - target[0]) ** 2 + (box[1] - target[1]) ** 2) ** 0.5
-    window = load_models(DEFAULT_MODELS).map_config
-    pixel = window.srpm_window_m / window.size
+    pixel = SRPMWindow(np.zeros(2), load_models(DEFAULT_MODELS).map_config).resolution
     assert now < Settings().success_distance
     assert declined["decision"]["chosen"]["score"] > now - pixel  # even its best pull gains less than a pixel
 
