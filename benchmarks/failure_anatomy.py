@@ -10,7 +10,9 @@ in one class, the first that fits (the README's failure anatomy was counted so):
 With `--against METHOD` (a method that ran the same episodes, e.g. tda-oracle), each class also counts
 how many of its episodes that method solved, of those it ran: its episodes are looked up by seed in the
 folders and in `--against-in` folders (where it ran apart from the method looked at).
-The second table holds the progress pulls (step 5) by how near the target they were predicted to leave
+With it, the paired outcomes follow too (episodes both ran: both solved, only one, neither), and how
+often a run of `--run-episodes` of them, drawn with replacement, leads the other method by `--lead`
+points or more. The last table holds the progress pulls (step 5) by how near the target they were predicted to leave
 the box, and how often it really ended within the success distance.
 Run: `.venv/bin/python benchmarks/failure_anatomy.py runs/all-21000 [runs/all-22000 ...] [--method deri-igp-gip]
 [--against tda-oracle [--against-in runs/other ...]]`.
@@ -76,19 +78,35 @@ def landing_rows(events: list[dict]) -> list[tuple[float, float]]:
     return rows
 
 
+def paired_summary(paired: np.ndarray, method: str, against: str, run_episodes: int, lead: float,
+                   draws: int = 200_000) -> str:
+    """The paired outcomes ((n, 2) bool: method, against) and the chance a run of `run_episodes` of them
+    leads by `lead` points or more, from `draws` runs drawn with replacement."""
+    mine, theirs = paired[:, 0], paired[:, 1]
+    gain = mine.astype(int) - theirs.astype(int)
+    runs = np.random.default_rng(0).integers(0, len(gain), (draws, run_episodes))
+    leads = 100.0 * gain[runs].mean(axis=1)
+    return (f"{len(paired)} episodes both ran: {method} {mine.mean():.1%}, {against} {theirs.mean():.1%}; "
+            f"both solved {np.sum(mine & theirs)}, only {method} {np.sum(mine & ~theirs)}, "
+            f"only {against} {np.sum(~mine & theirs)}, neither {np.sum(~mine & ~theirs)}. A run of {run_episodes}: "
+            f"lead {leads.mean():.1f} +- {leads.std():.1f} points, at least {lead:g} in {np.mean(leads >= lead):.0%} of runs")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("folders", nargs="+", type=Path, help="deri eval output folders")
     parser.add_argument("--method", default="deri-igp-gip")
     parser.add_argument("--against", help="a method that ran the same episodes, e.g. tda-oracle")
     parser.add_argument("--against-in", nargs="*", type=Path, default=[], help="more folders with its episodes")
+    parser.add_argument("--run-episodes", type=int, default=50, help="episodes of one run, for the lead's scatter")
+    parser.add_argument("--lead", type=float, default=10.0, help="the lead in points a run should reach")
     args = parser.parse_args()
     success_m = Settings().success_distance
     theirs = {}
     for folder in (*args.folders, *args.against_in) if args.against else ():
         theirs.update(episodes(folder, args.against))
     classes, ran, solved, reasons = (collections.Counter() for _ in range(4))
-    landings, total = [], 0
+    landings, total, paired = [], 0, []
     for folder in args.folders:
         mine = episodes(folder, args.method)
         if not mine:
@@ -96,6 +114,8 @@ def main() -> None:
         for seed, (record, events) in mine.items():
             total += 1
             landings += landing_rows(events)
+            if seed in theirs:
+                paired.append((record["success"], theirs[seed][0]["success"]))
             if record["success"]:
                 continue
             kind = failure_class(events)
@@ -115,6 +135,9 @@ def main() -> None:
         table.add_row(kind, str(classes[kind]), *([f"{solved[kind]} of {ran[kind]}"] if args.against else []))
     console = Console(width=120)
     console.print(table)
+    if paired:
+        console.print(paired_summary(np.array(paired, dtype=bool), args.method, args.against, args.run_episodes,
+                                     args.lead), highlight=False)
     rows = np.array(landings).reshape(-1, 2)
     calibration = Table(title=f"{len(rows)} progress pulls: predicted against reached box-target distance")
     for col in ("predicted (m)", "pulls", "reached - predicted, median (m)", f"reached < {success_m:g} m"):

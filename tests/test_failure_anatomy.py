@@ -1,7 +1,10 @@
 """benchmarks/failure_anatomy.py: each failed episode's class, from the event lines a learned method logs."""
 
 import importlib.util
+import re
 from pathlib import Path
+
+import numpy as np
 
 SCRIPT = Path(__file__).parents[1] / "benchmarks" / "failure_anatomy.py"
 spec = importlib.util.spec_from_file_location("failure_anatomy", SCRIPT)
@@ -31,3 +34,13 @@ def test_without_a_lost_rope_a_late_set_up_marks_a_zig_zag():
 def test_landings_are_the_progress_pulls_only():
     rows = anatomy.landing_rows([step(0, 2), step(1, 2, set_up=True, on_region=False), {"type": "human"}])
     assert rows == [(0.1, 0.25)]
+
+
+def test_the_paired_summary_counts_each_outcome_and_the_runs_that_reach_the_lead():
+    paired = np.array([(True, True)] * 8 + [(True, False)] * 2, dtype=bool)
+    text = anatomy.paired_summary(paired, "a", "b", run_episodes=50, lead=10.0, draws=2000)
+    assert "both solved 8, only a 2, only b 0, neither 0" in text
+    mean = float(re.search(r"lead (-?[0-9.]+) ", text).group(1))
+    assert abs(mean - 20.0) < 1.0  # 2 of 10 episodes gained: 20 points on average
+    never = anatomy.paired_summary(np.array([(True, True)] * 10, dtype=bool), "a", "b", 50, 10.0, draws=100)
+    assert "at least 10 in 0% of runs" in never
