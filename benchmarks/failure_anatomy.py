@@ -6,7 +6,7 @@ in one class, the first that fits (the README's failure anatomy was counted so):
   has rope in its grasp band; app/policy/deri_igp.py drops it) and the agent that lost it had acted;
 - other rope lost: the same, but another agent's pull dragged it away;
 - zig-zag: no rope lost, and a set-up pull (step 8) was among the last ZIGZAG_WINDOW decisions;
-- dead end: no rope lost and no set-up; the pulls were predicted to do nothing.
+- dead end: none of the above (in the README's 800 episodes, the last pulls were predicted to do nothing).
 With `--against METHOD` (a method that ran the same episodes, e.g. tda-oracle), each class also counts
 how many of its episodes that method solved, of those it ran: its episodes are looked up by seed in the
 folders and in `--against-in` folders (where it ran apart from the method looked at).
@@ -29,6 +29,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+from app.event_log import read_events
 from app.settings import Settings
 
 ZIGZAG_WINDOW = 6  # decisions at the end of an episode in which a set-up marks a zig-zag
@@ -61,8 +62,8 @@ def episodes(folder: Path, method: str) -> dict[int, tuple[dict, list[dict]]]:
     out = {}
     for record_path in sorted((folder / "episodes" / method).glob("episode_*.json")):
         record = json.loads(record_path.read_text())
-        log = record_path.with_name(f"events_{record['seed']:05d}.jsonl")
-        events = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
+        # read_events skips a line cut short by an interrupted run instead of failing on it
+        events, _ = read_events(record_path.with_name(f"events_{record['seed']:05d}.jsonl"))
         out[record["seed"]] = (record, events)
     return out
 
@@ -89,7 +90,8 @@ def paired_summary(paired: np.ndarray, method: str, against: str, run_episodes: 
     return (f"{len(paired)} episodes both ran: {method} {mine.mean():.1%}, {against} {theirs.mean():.1%}; "
             f"both solved {np.sum(mine & theirs)}, only {method} {np.sum(mine & ~theirs)}, "
             f"only {against} {np.sum(~mine & theirs)}, neither {np.sum(~mine & ~theirs)}. A run of {run_episodes}: "
-            f"lead {leads.mean():.1f} +- {leads.std():.1f} points, at least {lead:g} in {np.mean(leads >= lead):.0%} of runs")
+            f"lead {leads.mean():.1f} +- {leads.std():.1f} points, "
+            f"at least {lead:g} in {np.mean(leads >= lead):.0%} of runs")
 
 
 def main() -> None:
