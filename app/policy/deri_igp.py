@@ -303,10 +303,7 @@ class DeRiIGP(Policy):
                                         p.grasp, np.asarray(eta, dtype=float), dropped))
         if not rows:
             return None
-        maps = self.models.outcome_maps(encoding.dpn_input(
-            np.stack([p.maps.depth for p, _, _ in rows]), np.stack([p.dpn_labels for p, _, _ in rows]),
-            np.stack([p.grasp_pixel for p, _, _ in rows]), np.stack([q for _, q, _ in rows]),
-            [p.maps.window for p, _, _ in rows]))
+        maps = self._outcome_maps(rows)
         candidates, result = self._score(rows, maps, obs)
         chosen = int(np.argmin([c.score for c in candidates]))
         self.last_decision = Decision(self.name, agents, candidates, maps, chosen, np.asarray(obs.box_world, float),
@@ -316,6 +313,14 @@ class DeRiIGP(Policy):
             return None
         best = candidates[chosen]
         return IGPAction(best.agent, best.grasp_base, (best.pull_base,))
+
+    def _outcome_maps(self, rows) -> np.ndarray:
+        """Step 4: DPN's (B, w, w) outcome maps, one batch for every candidate of every agent.
+        (benchmarks/perfect_predictor.py puts the simulator's outcomes here instead.)"""
+        return self.models.outcome_maps(encoding.dpn_input(
+            np.stack([p.maps.depth for p, _, _ in rows]), np.stack([p.dpn_labels for p, _, _ in rows]),
+            np.stack([p.grasp_pixel for p, _, _ in rows]), np.stack([q for _, q, _ in rows]),
+            [p.maps.window for p, _, _ in rows]))
 
     def explain(self) -> dict | None:
         return self.last_decision.summary() if self.last_decision is not None else None
