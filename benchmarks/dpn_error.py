@@ -15,7 +15,6 @@ or `.venv/bin/python benchmarks/dpn_error.py --data data/fresh [--models models/
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +22,7 @@ from rich.console import Console
 from rich.table import Table
 
 from app.errors import UserError
+from app.event_log import read_events
 
 STILL_M, MOVED_M = 0.02, 0.05  # observed box displacements: below, the box stayed; above, it moved
 KINDS = {"progress": "progress in the region (step 5)", "set-up": "set-up (step 8)",
@@ -33,8 +33,7 @@ def executed_pulls(folder: Path, method: str) -> list[tuple[str, float, float, f
     """(kind, error, observed move, predicted move) in metres, for each held pull in the folder's logs."""
     rows = []
     for path in sorted((folder / "episodes" / method).glob("events_*.jsonl")):
-        for line in path.read_text().splitlines():
-            event = json.loads(line)
+        for event in read_events(path)[0]:  # a line cut short by an interrupted run is skipped
             decision = event.get("decision")
             if event.get("type") != "step" or not decision or not event.get("grasped") or not event.get("observation"):
                 continue
@@ -50,8 +49,8 @@ def executed_pulls(folder: Path, method: str) -> list[tuple[str, float, float, f
 def dataset_errors(data: Path, models_dir: Path, batch_size: int = 64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(error, observed move, predicted move) in metres for every grasped instance of the dataset."""
     from app.policy.checkpoints import load_models
-    from app.policy.deri_igp import peak_positions
     from app.policy.dataset import open_dataset
+    from app.policy.deri_igp import peak_positions
     from app.policy.encoding import training_pair
 
     models = load_models(models_dir)
