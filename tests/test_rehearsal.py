@@ -51,3 +51,39 @@ def test_a_refused_pull_foretells_no_move(fake_rig, settings):
     np.testing.assert_array_equal(rehearse(fake_rig, IGPAction(0, grasp, (beyond_reach,)), settings), box)
     np.testing.assert_array_equal(world.box_position()[:2], box)
     assert not fake_rig.agents[0].gripper.is_grasping()
+
+
+def test_the_perfect_predictor_reads_where_the_box_really_goes(settings):
+    """benchmarks/perfect_predictor.py: the chosen candidate's reading is where its pull takes the box,
+    to within the window's resolution (the reading may be the subgoal region's, beside the blob's peak)."""
+    import importlib.util
+    from pathlib import Path
+
+    from app.episode import observe
+    from app.igp import retreat
+    from app.perception.segmentation import ColourThresholds
+    from app.policy.checkpoints import load_models
+    from app.policy.deri_igp import METHOD_OPTIONS
+    from app.rig import RigRequest, open_episode
+
+    root = Path(__file__).parents[1]
+    spec = importlib.util.spec_from_file_location("perfect_predictor", root / "benchmarks" / "perfect_predictor.py")
+    perfect = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(perfect)
+    models = load_models(root / "models" / "cpu")
+    predictor = perfect.PerfectPredictor(models, settings, METHOD_OPTIONS["deri-igp-gip"])
+    with open_episode(RigRequest(fake=True, n_agents=2), settings, seed=4) as rig:  # its first pull moves the box
+        predictor.rig = rig
+        for agent in rig.agents:
+            retreat(agent.arm, settings)
+        action = predictor.decide(observe(rig, settings, ColourThresholds()))
+        assert action is not None
+        decision = predictor.last_decision
+        chosen = decision.candidates[decision.chosen]
+        agent = rig.agents[action.agent]
+        before = agent.arm.world.box_position()[:2].copy()
+        execute_action(agent.arm, agent.gripper, rig.clock, action, settings)
+        reached = agent.arm.world.box_position()[:2].copy()
+    assert np.linalg.norm(reached - before) > 0.1
+    pixel = models.map_config.srpm_window_m / models.map_config.size
+    assert np.linalg.norm(chosen.predicted_world - reached) < 1.5 * pixel
