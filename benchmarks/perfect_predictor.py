@@ -3,9 +3,10 @@
 The policy is deri-igp-gip as shipped (the same GPN grasps, PPN pulls, Gaussian samples and selection
 rules, app/policy/deri_igp.py), but step 4's outcome maps come from trying each candidate in the fake
 world and putting it back (sim_fakes/rehearsal.py): a blob (the label's width) where the box really
-went, clipped to the window's edge when it went beyond. The gap between this success rate and the
-shipped one is what DPN's error costs; what it still fails is down to the candidates the grasps and
-samples offer, or to the rules.
+went, clipped to the window's edge when it went beyond. What it solves that the shipped policy fails
+is down to DPN's error; what it still fails is down to the candidates the grasps and samples offer, or
+to the rules. It is no upper bound: the rules were tuned against DPN's maps, and a run of 50 may lose
+episodes the shipped policy wins (README, Evaluation).
 
 Each decision runs every candidate (about 22) through the physics, so an episode takes about 20 times
 as long as with DPN. Episodes already written to OUT are skipped (the run resumes).
@@ -31,6 +32,7 @@ from rich.table import Table
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from app.event_log import read_events  # noqa: E402
 from app.perception.maps import pixel_blob  # noqa: E402
 from app.policy.deri_igp import DeRiIGP  # noqa: E402
 from app.policy.types import IGPAction  # noqa: E402
@@ -175,8 +177,14 @@ def main(argv: list[str] | None = None) -> int:
         console.print("paired with the shipped DPN's outcomes: " + ", ".join(f"{k} {v}" for k, v in paired.items()))
         console.print("its failures, by class, and how many the perfect predictor solved: "
                       + ", ".join(f"{c} {n} ({k})" for c, (n, k) in by_class.items()))
-    (args.out / "summary.json").write_text(json.dumps({"episodes": done, "paired": paired, "by_class": by_class},
-                                                      indent=1))
+    own_failures = {c: 0 for c in CLASSES}
+    for r in done:
+        if not r["success"]:
+            own_failures[failure_class(read_events(args.out / f"events_{r['seed']:05d}.jsonl")[0])] += 1
+    console.print("the perfect predictor's own failures, by class: "
+                  + ", ".join(f"{c} {n}" for c, n in own_failures.items()))
+    (args.out / "summary.json").write_text(json.dumps({"episodes": done, "paired": paired, "by_class": by_class,
+                                                       "own_failures": own_failures}, indent=1))
     return 0
 
 
