@@ -8,10 +8,15 @@ is down to DPN's error; what it still fails is down to the candidates the grasps
 to the rules. It is no upper bound: the rules were tuned against DPN's maps, and a run of 50 may lose
 episodes the shipped policy wins (README, Evaluation).
 
+The same rehearsals audit step 6's rope guard: whether each candidate really left every rope that met
+its agent's grasp band in it, against the guard's verdict. With `--dpn` the policy keeps DPN's
+outcomes (its episodes are the shipped ones, step for step) and only the audit runs.
+
 Each decision runs every candidate (about 22) through the physics, so an episode takes about 20 times
 as long as with DPN. Episodes already written to OUT are skipped (the run resumes).
 
 Run: `.venv/bin/python benchmarks/perfect_predictor.py --seed 21000 --episodes 50 --out runs/perfect-21000`
+The guard audit of the shipped policy: `... --seed 21000 --episodes 50 --dpn --out runs/audit-dpn-21000`
 Or only where the shipped policy failed, paired with its outcomes:
 `.venv/bin/python benchmarks/perfect_predictor.py --failures-in runs/final-15000 runs/all-22000 --out runs/perfect-fails`
 """
@@ -42,28 +47,73 @@ METHOD = "deri-igp-gip"
 TASK = "goal-reaching"
 
 
+GUARD_CELLS = ("kept, kept", "kept, lost own", "kept, lost other", "strands, kept", "strands, lost")
+
+
 class PerfectPredictor(DeRiIGP):
     """deri-igp-gip whose outcome maps are the simulator's (set `rig` before each episode); with
     `noise_m`, each outcome is moved by an independent Gaussian draw of that standard deviation per
-    axis (a predictor that is right on average, with a given scatter)."""
+    axis (a predictor that is right on average, with a given scatter); with `use_dpn`, DPN's maps as
+    shipped, the rehearsals serving only the guard's audit.
+
+    Every decision also audits step 6's rope guard: for each candidate, the guard's verdict (keeps
+    every rope in its agent's grasp band, or strands one) against where the ropes really lay after
+    its rehearsal. `audit` counts GUARD_CELLS ("guard's verdict, truth") over all candidates and over
+    the chosen ones, leaving out those the guard exempts (predicted within the success distance)."""
 
     rig = None
     noise_m = 0.0
     noise = np.random.default_rng(0)
+    use_dpn = False
+
+    def reset_audit(self) -> None:
+        self.audit = {"candidates": dict.fromkeys(GUARD_CELLS, 0), "chosen": dict.fromkeys(GUARD_CELLS, 0)}
+        self._lost = None
 
     def _outcome_maps(self, rows) -> np.ndarray:
         from sim_fakes.rehearsal import rehearse
 
+        rehearsed = [rehearse(self.rig, IGPAction(p.index, p.grasp, (pull,)), self.settings) for p, pull, _ in rows]
+        world = self.rig.agents[0].arm.world
+        bands = {p.index: self._band_world(p) for p, _, _ in rows}
+        # the ropes that meet their agent's band now (the rest have no grasp to lose); rope i is agent i's
+        held = {a: band for a, band in bands.items() if _meets(world.rope_points(a)[:, :2], band)}
+        # per candidate, (acting agent, the agents whose rope it takes out of their band)
+        self._lost = [(p.index, [a for a, band in held.items() if not _meets(r.ropes_world[a], band)])
+                      for (p, _, _), r in zip(rows, rehearsed)]
+        if self.use_dpn:
+            return super()._outcome_maps(rows)
         maps = []
-        for p, pull, _ in rows:
-            box_world = rehearse(self.rig, IGPAction(p.index, p.grasp, (pull,)), self.settings)
-            box_world = box_world + self.noise.normal(0.0, self.noise_m, 2) if self.noise_m else box_world
+        for (p, _, _), r in zip(rows, rehearsed):
+            box_world = r.box_world + self.noise.normal(0.0, self.noise_m, 2) if self.noise_m else r.box_world
             T = np.linalg.inv(np.asarray(p.agent.T_world_base, dtype=float))
             box_base = (T @ np.array([*box_world, 0.0, 1.0]))[:2]
             window = p.maps.window
             rc = np.clip(window.to_pixel(box_base)[0], 0, window.size - 1)
             maps.append(pixel_blob(rc, window.size, window.sigma))
         return np.stack(maps)
+
+    def decide(self, obs):
+        action = super().decide(obs)
+        d, lost, self._lost = self.last_decision, self._lost, None
+        if d is not None and lost is not None:
+            for k, c in enumerate(d.candidates):
+                if np.linalg.norm(c.predicted_world - d.target_world) < self.settings.success_distance:
+                    continue  # exempt: the guard lets it strand a rope
+                acting, gone = lost[k]
+                cell = ("strands, lost" if gone else "strands, kept") if not c.keeps_grasp else \
+                    "kept, kept" if not gone else "kept, lost own" if acting in gone else "kept, lost other"
+                self.audit["candidates"][cell] += 1
+                if k == d.chosen and action is not None:
+                    self.audit["chosen"][cell] += 1
+        return action
+
+
+def _meets(rope_xy: np.ndarray, band_xy: np.ndarray, tolerance: float = 0.03) -> bool:
+    """Whether any point of the rope lies within `tolerance` of the band (rope_meets_band's tolerance)."""
+    if len(band_xy) == 0 or len(rope_xy) == 0:
+        return False
+    return bool(np.min(np.linalg.norm(rope_xy[:, None] - band_xy[None], axis=2)) <= tolerance)
 
 
 _policy: PerfectPredictor | None = None
@@ -74,7 +124,7 @@ def _init_worker() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def run_one(job: tuple[int, int, str, float]) -> dict:
+def run_one(job: tuple[int, int, str, float, bool]) -> dict:
     """One episode (index, seed) with the perfect predictor; its record, also written to OUT."""
     global _policy
     from app.episode import run_episode
@@ -84,7 +134,7 @@ def run_one(job: tuple[int, int, str, float]) -> dict:
     from app.settings import Settings
     from app.tasks import get_task
 
-    index, seed, out, noise_m = job
+    index, seed, out, noise_m, use_dpn = job
     task = get_task(TASK)
     settings = task.settings(Settings())
     if _policy is None:
@@ -94,9 +144,11 @@ def run_one(job: tuple[int, int, str, float]) -> dict:
     folder = Path(out)
     with EventLog(folder / f"events_{seed:05d}.jsonl") as log, open_episode(request, settings, seed) as rig:
         _policy.rig, _policy.noise_m, _policy.noise = rig, noise_m, np.random.default_rng([seed, 7])
+        _policy.use_dpn = use_dpn
+        _policy.reset_audit()
         result = run_episode(rig, _policy, settings, seed, log)
     record = {"seed": seed, "index": index, "success": result.success, "final_offset": result.final_offset,
-              "shortest_offset": result.shortest_offset, "steps": result.steps, "reason": result.reason}
+              "shortest_offset": result.shortest_offset, "steps": result.steps, "reason": result.reason, "guard": _policy.audit}
     (folder / f"episode_{seed:05d}.json").write_text(json.dumps(record))
     return record
 
@@ -140,32 +192,36 @@ def main(argv: list[str] | None = None) -> int:
                         help="deri eval folders with deri-igp-gip's outcomes on the same seeds, to pair with")
     parser.add_argument("--noise-m", type=float, default=0.0,
                         help="scatter the simulator's outcomes by this standard deviation per axis (m)")
+    parser.add_argument("--dpn", action="store_true",
+                        help="keep DPN's outcomes (the shipped policy): the rehearsals only audit the rope guard")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     console = Console()
     shipped = shipped_outcomes(args.failures_in + args.against)
     if args.failures_in:
-        jobs = [(r["index"], seed, str(args.out), args.noise_m)
+        jobs = [(r["index"], seed, str(args.out), args.noise_m, args.dpn)
                 for seed, (r, _) in sorted(shipped_outcomes(args.failures_in).items()) if not r["success"]]
     elif args.seed is not None:
-        jobs = [(i, args.seed + i, str(args.out), args.noise_m) for i in range(args.episodes)]
+        jobs = [(i, args.seed + i, str(args.out), args.noise_m, args.dpn) for i in range(args.episodes)]
     else:
         parser.error("give --seed (with --episodes) or --failures-in")
     args.out.mkdir(parents=True, exist_ok=True)
     records = {}
-    for _, seed, _, _ in jobs:
+    for seed in [j[1] for j in jobs]:
         done = args.out / f"episode_{seed:05d}.json"
         if done.exists():
             records[seed] = json.loads(done.read_text())
     todo = [j for j in jobs if j[1] not in records]
     with Progress(console=console) as progress, get_context("spawn").Pool(args.workers, _init_worker) as pool:
-        bar = progress.add_task(f"{METHOD}, perfect predictor", total=len(jobs), completed=len(jobs) - len(todo))
+        what = "DPN, guard audit" if args.dpn else "perfect predictor"
+        bar = progress.add_task(f"{METHOD}, {what}", total=len(jobs), completed=len(jobs) - len(todo))
         for record in pool.imap_unordered(run_one, todo):
             records[record["seed"]] = record
             progress.advance(bar)
-    done = [records[s] for _, s, _, _ in jobs]
-    table = Table(title=f"{METHOD} with the simulator's outcomes in place of DPN's ({TASK})")
+    done = [records[j[1]] for j in jobs]
+    outcomes = "DPN's outcomes" if args.dpn else "the simulator's outcomes in place of DPN's"
+    table = Table(title=f"{METHOD} with {outcomes} ({TASK})")
     for column in ("episodes", "success rate", "final offset (m)", "steps"):
         table.add_column(column, justify="right")
     table.add_row(str(len(done)), f"{np.mean([r['success'] for r in done]):.0%}",
@@ -181,10 +237,19 @@ def main(argv: list[str] | None = None) -> int:
     for r in done:
         if not r["success"]:
             own_failures[failure_class(read_events(args.out / f"events_{r['seed']:05d}.jsonl")[0])] += 1
-    console.print("the perfect predictor's own failures, by class: "
+    console.print("this run's own failures, by class: "
                   + ", ".join(f"{c} {n}" for c, n in own_failures.items()))
+    guard = {scope: {cell: sum(r["guard"][scope][cell] for r in done if "guard" in r) for cell in GUARD_CELLS}
+             for scope in ("candidates", "chosen")}
+    audit = Table(title="step 6's rope guard against the rehearsals (verdict, truth; exempt candidates left out)")
+    audit.add_column("")
+    for cell in GUARD_CELLS:
+        audit.add_column(cell, justify="right")
+    for scope, counts in guard.items():
+        audit.add_row(scope, *(str(counts[cell]) for cell in GUARD_CELLS))
+    console.print(audit)
     (args.out / "summary.json").write_text(json.dumps({"episodes": done, "paired": paired, "by_class": by_class,
-                                                       "own_failures": own_failures}, indent=1))
+                                                       "own_failures": own_failures, "guard": guard}, indent=1))
     return 0
 
 

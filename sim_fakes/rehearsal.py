@@ -13,6 +13,8 @@ UR5e adapter keeps state this cannot reach.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import mujoco
 import numpy as np
 
@@ -52,18 +54,28 @@ def rehearsable(rig: Rig) -> bool:
     return all(isinstance(a.arm, FakeArm) and isinstance(a.gripper, FakeGripper) for a in rig.agents)
 
 
-def rehearse(rig: Rig, action: IGPAction, settings: Settings) -> np.ndarray:
-    """World x, y of the box's centre right after `action` would have run; the rig is left as it was.
-    An action the arm refuses (or that makes the simulation diverge) leaves the box where it is."""
+@dataclass(frozen=True)
+class Rehearsed:
+    box_world: np.ndarray  # (2,) the box's centre right after the action
+    ropes_world: list[np.ndarray]  # per rope, (n, 2) its points on the ground plane (world x, y)
+
+
+def rehearse(rig: Rig, action: IGPAction, settings: Settings) -> Rehearsed:
+    """Where the box and the ropes would be right after `action` ran; the rig is left as it was. An
+    action the arm refuses (or that makes the simulation diverge) leaves them where they are."""
     world = rig.agents[0].arm.world
-    box = world.box_position()[:2].copy()
+
+    def now() -> Rehearsed:
+        return Rehearsed(world.box_position()[:2].copy(),
+                         [world.rope_points(i)[:, :2] for i in range(len(world.rope_links))])
+
+    before = now()
     snapshot = WorldSnapshot(world, [a.arm for a in rig.agents], [a.gripper for a in rig.agents])
     agent = rig.agents[action.agent]
     try:
         execute_action(agent.arm, agent.gripper, rig.clock, action, settings)
-        box = world.box_position()[:2].copy()
+        return now()
     except (PoseRefused, SimulationDiverged):
-        pass
+        return before
     finally:
         snapshot.restore()
-    return box

@@ -1,4 +1,5 @@
-"""sim_fakes/rehearsal.py: a rehearsed action foretells the real one exactly and leaves no trace."""
+"""sim_fakes/rehearsal.py: a rehearsed action foretells the real one exactly and leaves no trace;
+benchmarks/perfect_predictor.py reads its outcomes and audits the rope guard with it."""
 
 import numpy as np
 
@@ -32,7 +33,8 @@ def test_rehearsal_foretells_the_pull_and_leaves_the_world_as_it_was(fake_rig, s
     qpos, time, tcp = world.data.qpos.copy(), world.time, fake_rig.agents[0].arm.tcp_pose()
     box_before = world.box_position()[:2].copy()
 
-    foretold = rehearse(fake_rig, action, settings)
+    rehearsed = rehearse(fake_rig, action, settings)
+    foretold = rehearsed.box_world
 
     np.testing.assert_array_equal(world.data.qpos, qpos)
     assert world.time == time
@@ -41,6 +43,8 @@ def test_rehearsal_foretells_the_pull_and_leaves_the_world_as_it_was(fake_rig, s
     assert np.linalg.norm(foretold - box_before) > 0.02  # the pull moved the box: the check below means something
     execute_action(fake_rig.agents[0].arm, fake_rig.agents[0].gripper, fake_rig.clock, action, settings)
     np.testing.assert_array_equal(world.box_position()[:2], foretold)
+    for rope, foretold_rope in enumerate(rehearsed.ropes_world):
+        np.testing.assert_array_equal(world.rope_points(rope)[:, :2], foretold_rope)
 
 
 def test_a_refused_pull_foretells_no_move(fake_rig, settings):
@@ -48,7 +52,7 @@ def test_a_refused_pull_foretells_no_move(fake_rig, settings):
     grasp = _pull_on_own_rope(fake_rig, settings).grasp
     beyond_reach = np.array([2.0, 0.0, settings.pull_height])  # the motion guard refuses it before it moves
     box = world.box_position()[:2].copy()
-    np.testing.assert_array_equal(rehearse(fake_rig, IGPAction(0, grasp, (beyond_reach,)), settings), box)
+    np.testing.assert_array_equal(rehearse(fake_rig, IGPAction(0, grasp, (beyond_reach,)), settings).box_world, box)
     np.testing.assert_array_equal(world.box_position()[:2], box)
     assert not fake_rig.agents[0].gripper.is_grasping()
 
@@ -76,6 +80,7 @@ def test_the_perfect_predictor_reads_where_the_box_really_goes(settings):
         predictor.rig = rig
         for agent in rig.agents:
             retreat(agent.arm, settings)
+        predictor.reset_audit()
         action = predictor.decide(observe(rig, settings, ColourThresholds()))
         assert action is not None
         decision = predictor.last_decision
@@ -87,3 +92,11 @@ def test_the_perfect_predictor_reads_where_the_box_really_goes(settings):
     assert np.linalg.norm(reached - before) > 0.1
     pixel = models.map_config.srpm_window_m / models.map_config.size
     assert np.linalg.norm(chosen.predicted_world - reached) < 1.5 * pixel
+    # the guard's audit counted every candidate it does not exempt once, and the executed one among them
+    target = decision.target_world
+    audited = [c for c in decision.candidates
+               if np.linalg.norm(c.predicted_world - target) >= settings.success_distance]
+    assert sum(predictor.audit["candidates"].values()) == len(audited) > 0
+    assert sum(predictor.audit["chosen"].values()) == int(any(c is chosen for c in audited))
+    assert sum(predictor.audit["candidates"][c] for c in perfect.GUARD_CELLS[:3]) == \
+        sum(c.keeps_grasp for c in audited)
