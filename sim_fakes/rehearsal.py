@@ -2,7 +2,8 @@
 
 Only the simulation can answer "where would the box go if this pull ran now", and it is the answer
 DPN learns to predict. benchmarks/perfect_predictor.py scores DeRi-IGP's candidates with it to
-measure how much of the success rate DPN's error costs.
+measure how much of the success rate DPN's error costs, and checks the rope guard against where the
+ropes really go.
 
 Everything the fake rig keeps between steps is saved and restored: the MuJoCo data (copied whole,
 mj_copyData, so even the derived quantities the cameras read are as they were), the model fields the
