@@ -51,10 +51,6 @@ class WorldSnapshot:
             gripper.held = held
 
 
-def rehearsable(rig: Rig) -> bool:
-    return all(isinstance(a.arm, FakeArm) and isinstance(a.gripper, FakeGripper) for a in rig.agents)
-
-
 @dataclass(frozen=True)
 class Rehearsed:
     box_world: np.ndarray  # (2,) the box's centre right after the action

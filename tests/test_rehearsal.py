@@ -5,7 +5,7 @@ import numpy as np
 
 from app.policy.types import IGPAction
 from app.primitives import execute_action
-from sim_fakes.rehearsal import rehearsable, rehearse
+from sim_fakes.rehearsal import rehearse
 
 
 def _pull_on_own_rope(rig, settings) -> IGPAction:
@@ -27,7 +27,6 @@ def _pull_on_own_rope(rig, settings) -> IGPAction:
 
 
 def test_rehearsal_foretells_the_pull_and_leaves_the_world_as_it_was(fake_rig, settings):
-    assert rehearsable(fake_rig)
     world = fake_rig.agents[0].arm.world
     action = _pull_on_own_rope(fake_rig, settings)
     qpos, time, tcp = world.data.qpos.copy(), world.time, fake_rig.agents[0].arm.tcp_pose()
