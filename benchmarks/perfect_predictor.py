@@ -10,7 +10,9 @@ episodes the shipped policy wins (README, Evaluation).
 
 The same rehearsals audit step 6's rope guard: whether each candidate really left every rope that met
 its agent's grasp band in it, against the guard's verdict. With `--dpn` the policy keeps DPN's
-outcomes (its episodes are the shipped ones, step for step) and only the audit runs.
+outcomes (its episodes are the shipped ones, step for step) and only the audit runs. With `--dump`,
+each episode's decisions are also written to OUT/guard_SEED.pkl (what the guard judged by, and where
+every rope really went after each candidate), for studying rope models offline.
 
 Each decision runs every candidate (about 22) through the physics, so an episode takes about 20 times
 as long as with DPN. Episodes already written to OUT are skipped (the run resumes).
@@ -26,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import pickle
 import sys
 from multiprocessing import get_context
 from pathlib import Path
@@ -39,7 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.event_log import read_events  # noqa: E402
 from app.perception.maps import pixel_blob  # noqa: E402
-from app.policy.deri_igp import DeRiIGP  # noqa: E402
+from app.policy.deri_igp import DeRiIGP, peak_positions  # noqa: E402
 from app.policy.types import IGPAction  # noqa: E402
 from benchmarks.failure_anatomy import CLASSES, episodes, failure_class  # noqa: E402
 
@@ -65,10 +68,12 @@ class PerfectPredictor(DeRiIGP):
     noise_m = 0.0
     noise = np.random.default_rng(0)
     use_dpn = False
+    dump: list | None = None  # with --dump: per decision, what the guard saw and where the ropes went
 
     def reset_audit(self) -> None:
         self.audit = {"candidates": dict.fromkeys(GUARD_CELLS, 0), "chosen": dict.fromkeys(GUARD_CELLS, 0)}
         self._lost = None
+        self._pending = None
 
     def _outcome_maps(self, rows) -> np.ndarray:
         from sim_fakes.rehearsal import rehearse
@@ -81,8 +86,16 @@ class PerfectPredictor(DeRiIGP):
         # per candidate, (acting agent, the agents whose rope it takes out of their band)
         self._lost = [(p.index, [a for a, band in held.items() if not _meets(r.ropes_world[a], band)])
                       for (p, _, _), r in zip(rows, rehearsed)]
+        if self.dump is not None:
+            self._pending = _guard_record(self, rows, rehearsed, bands, world)
         if self.use_dpn:
-            return super()._outcome_maps(rows)
+            maps = super()._outcome_maps(rows)
+            if self._pending is not None:  # the guard reads each map's unmasked peak
+                rc, _ = peak_positions(maps)
+                self._pending["full_predicted"] = np.array([
+                    p.agent.to_world(np.array([*p.maps.window.to_xy(rc[k:k + 1])[0], 0.0]))[:2]
+                    for k, (p, _, _) in enumerate(rows)])
+            return maps
         maps = []
         for (p, _, _), r in zip(rows, rehearsed):
             box_world = r.box_world + self.noise.normal(0.0, self.noise_m, 2) if self.noise_m else r.box_world
@@ -106,7 +119,40 @@ class PerfectPredictor(DeRiIGP):
                 self.audit["candidates"][cell] += 1
                 if k == d.chosen and action is not None:
                     self.audit["chosen"][cell] += 1
+        if d is not None and self._pending is not None:
+            self.dump.append({**self._pending, "box_now": d.box_world, "target": d.target_world,
+                              "chosen": d.chosen if action is not None else -1,
+                              "predicted": np.array([c.predicted_world for c in d.candidates]),
+                              "keeps": np.array([c.keeps_grasp for c in d.candidates]),
+                              "scores": np.array([c.score for c in d.candidates])})
+        self._pending = None
         return action
+
+
+def _guard_record(policy: PerfectPredictor, rows, rehearsed, bands, world) -> dict:
+    """What step 6 had to judge a decision by, and what the rehearsals showed (for offline study of
+    rope models): per agent its perceived own-rope points, inset and full grasp bands, rope length and
+    true rope now; per candidate its agent, grasp, pull, DPN's unmasked reading and the true outcome."""
+    from app.perception.maps import cell_ground_points
+    from app.perception.segmentation import ROPE
+
+    agents = {}
+    for p in {id(p): p for p, _, _ in rows}.values():
+        ground = cell_ground_points(p.agent.frame.intrinsics, p.agent.calibration, policy.config.size)
+        T = np.asarray(p.agent.T_world_base, dtype=float)
+        rope = ground[p.maps.labels == ROPE]
+        rope = rope[np.all(np.isfinite(rope), axis=1)]
+        band = ground[p.band]
+        agents[p.index] = {"rope_seen": (rope @ T[:3, :3].T + T[:3, 3])[:, :2],
+                           "band_full": (band @ T[:3, :3].T + T[:3, 3])[:, :2], "band": bands[p.index],
+                           "T_world_base": T, "base": T[:2, 3], "length": p.agent.rope_length_m,
+                           "rope_true": world.rope_points(p.index)[:, :2]}
+    return {"agents": agents,
+            "agent": np.array([p.index for p, _, _ in rows]),
+            "grasp": np.array([p.agent.to_world(p.grasp)[:2] for p, _, _ in rows]),
+            "pull": np.array([p.agent.to_world(q)[:2] for p, q, _ in rows]),
+            "box_true": np.array([r.box_world for r in rehearsed]),
+            "ropes_true": [r.ropes_world for r in rehearsed]}
 
 
 def _meets(rope_xy: np.ndarray, band_xy: np.ndarray, tolerance: float = 0.03) -> bool:
@@ -124,7 +170,7 @@ def _init_worker() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def run_one(job: tuple[int, int, str, float, bool]) -> dict:
+def run_one(job: tuple[int, int, str, float, bool, bool]) -> dict:
     """One episode (index, seed) with the perfect predictor; its record, also written to OUT."""
     global _policy
     from app.episode import run_episode
@@ -134,7 +180,7 @@ def run_one(job: tuple[int, int, str, float, bool]) -> dict:
     from app.settings import Settings
     from app.tasks import get_task
 
-    index, seed, out, noise_m, use_dpn = job
+    index, seed, out, noise_m, use_dpn, dump = job
     task = get_task(TASK)
     settings = task.settings(Settings())
     if _policy is None:
@@ -145,8 +191,12 @@ def run_one(job: tuple[int, int, str, float, bool]) -> dict:
     with EventLog(folder / f"events_{seed:05d}.jsonl") as log, open_episode(request, settings, seed) as rig:
         _policy.rig, _policy.noise_m, _policy.noise = rig, noise_m, np.random.default_rng([seed, 7])
         _policy.use_dpn = use_dpn
+        _policy.dump = [] if dump else None
         _policy.reset_audit()
         result = run_episode(rig, _policy, settings, seed, log)
+    if dump:
+        with open(folder / f"guard_{seed:05d}.pkl", "wb") as f:
+            pickle.dump(_policy.dump, f)
     record = {"seed": seed, "index": index, "success": result.success, "final_offset": result.final_offset,
               "shortest_offset": result.shortest_offset, "steps": result.steps, "reason": result.reason, "guard": _policy.audit}
     (folder / f"episode_{seed:05d}.json").write_text(json.dumps(record))
@@ -194,16 +244,18 @@ def main(argv: list[str] | None = None) -> int:
                         help="scatter the simulator's outcomes by this standard deviation per axis (m)")
     parser.add_argument("--dpn", action="store_true",
                         help="keep DPN's outcomes (the shipped policy): the rehearsals only audit the rope guard")
+    parser.add_argument("--dump", action="store_true",
+                        help="also write guard_SEED.pkl: per decision what the guard saw and where the ropes went")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     console = Console()
     shipped = shipped_outcomes(args.failures_in + args.against)
     if args.failures_in:
-        jobs = [(r["index"], seed, str(args.out), args.noise_m, args.dpn)
+        jobs = [(r["index"], seed, str(args.out), args.noise_m, args.dpn, args.dump)
                 for seed, (r, _) in sorted(shipped_outcomes(args.failures_in).items()) if not r["success"]]
     elif args.seed is not None:
-        jobs = [(i, args.seed + i, str(args.out), args.noise_m, args.dpn) for i in range(args.episodes)]
+        jobs = [(i, args.seed + i, str(args.out), args.noise_m, args.dpn, args.dump) for i in range(args.episodes)]
     else:
         parser.error("give --seed (with --episodes) or --failures-in")
     args.out.mkdir(parents=True, exist_ok=True)

@@ -80,6 +80,7 @@ def test_the_perfect_predictor_reads_where_the_box_really_goes(settings):
         for agent in rig.agents:
             retreat(agent.arm, settings)
         predictor.reset_audit()
+        predictor.dump = []
         action = predictor.decide(observe(rig, settings, ColourThresholds()))
         assert action is not None
         decision = predictor.last_decision
@@ -99,3 +100,13 @@ def test_the_perfect_predictor_reads_where_the_box_really_goes(settings):
     assert sum(predictor.audit["chosen"].values()) == int(any(c is chosen for c in audited))
     assert sum(predictor.audit["candidates"][c] for c in perfect.GUARD_CELLS[:3]) == \
         sum(c.keeps_grasp for c in audited)
+    # --dump's record of the decision: each candidate's pull in the world frame of its own agent, and the
+    # executed candidate's true outcome where the box went
+    (record,) = predictor.dump
+    bases = {i: np.asarray(agent.arm.world.T_world_base[i], dtype=float) for i in range(len(rig.agents))}
+    for k, c in enumerate(decision.candidates):
+        assert record["agent"][k] == c.agent
+        np.testing.assert_allclose(record["pull"][k], (bases[c.agent] @ np.append(c.pull_base, 1.0))[:2], atol=1e-9)
+    np.testing.assert_allclose(record["box_true"][decision.chosen], reached, atol=1e-6)
+    assert record["chosen"] == decision.chosen
+    np.testing.assert_array_equal(record["keeps"], [c.keeps_grasp for c in decision.candidates])
