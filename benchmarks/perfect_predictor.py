@@ -88,14 +88,16 @@ class PerfectPredictor(DeRiIGP):
                       for (p, _, _), r in zip(rows, rehearsed)]
         if self.dump is not None:
             self._pending = _guard_record(self, rows, rehearsed, bands, world)
-        if self.use_dpn:
-            maps = super()._outcome_maps(rows)
-            if self._pending is not None:  # the guard reads each map's unmasked peak
-                rc, _ = peak_positions(maps)
-                self._pending["full_predicted"] = np.array([
-                    p.agent.to_world(np.array([*p.maps.window.to_xy(rc[k:k + 1])[0], 0.0]))[:2]
-                    for k, (p, _, _) in enumerate(rows)])
-            return maps
+        maps = super()._outcome_maps(rows) if self.use_dpn else self._rehearsed_maps(rows, rehearsed)
+        if self._pending is not None:  # the guard reads each map's unmasked peak
+            rc, _ = peak_positions(maps)
+            self._pending["full_predicted"] = np.array([
+                p.agent.to_world(np.array([*p.maps.window.to_xy(rc[k:k + 1])[0], 0.0]))[:2]
+                for k, (p, _, _) in enumerate(rows)])
+        return maps
+
+    def _rehearsed_maps(self, rows, rehearsed) -> np.ndarray:
+        """A blob where each candidate's rehearsal took the box (moved by the noise, if any)."""
         maps = []
         for (p, _, _), r in zip(rows, rehearsed):
             box_world = r.box_world + self.noise.normal(0.0, self.noise_m, 2) if self.noise_m else r.box_world

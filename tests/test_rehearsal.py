@@ -56,10 +56,20 @@ def test_a_refused_pull_foretells_no_move(fake_rig, settings):
     assert not fake_rig.agents[0].gripper.is_grasping()
 
 
+def _load_benchmark(name: str):
+    """A script of benchmarks/ as a module (the folder is no package)."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).parents[1] / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def test_the_perfect_predictor_reads_where_the_box_really_goes(settings):
     """benchmarks/perfect_predictor.py: the chosen candidate's reading is where its pull takes the box,
     to within the window's resolution (the reading may be the subgoal region's, beside the blob's peak)."""
-    import importlib.util
     from pathlib import Path
 
     from app.episode import observe
@@ -70,9 +80,7 @@ def test_the_perfect_predictor_reads_where_the_box_really_goes(settings):
     from app.rig import RigRequest, open_episode
 
     root = Path(__file__).parents[1]
-    spec = importlib.util.spec_from_file_location("perfect_predictor", root / "benchmarks" / "perfect_predictor.py")
-    perfect = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(perfect)
+    perfect = _load_benchmark("perfect_predictor")
     models = load_models(root / "models" / "cpu")
     predictor = perfect.PerfectPredictor(models, settings, METHOD_OPTIONS["deri-igp-gip"])
     with open_episode(RigRequest(fake=True, n_agents=2), settings, seed=4) as rig:  # its first pull moves the box
@@ -89,6 +97,7 @@ def test_the_perfect_predictor_reads_where_the_box_really_goes(settings):
         before = agent.arm.world.box_position()[:2].copy()
         execute_action(agent.arm, agent.gripper, rig.clock, action, settings)
         reached = agent.arm.world.box_position()[:2].copy()
+        rope_after = agent.arm.world.rope_points(action.agent)[:, :2].copy()
     assert np.linalg.norm(reached - before) > 0.1
     pixel = models.map_config.srpm_window_m / models.map_config.size
     assert np.linalg.norm(chosen.predicted_world - reached) < 1.5 * pixel
@@ -110,3 +119,10 @@ def test_the_perfect_predictor_reads_where_the_box_really_goes(settings):
     np.testing.assert_allclose(record["box_true"][decision.chosen], reached, atol=1e-6)
     assert record["chosen"] == decision.chosen
     np.testing.assert_array_equal(record["keeps"], [c.keeps_grasp for c in decision.candidates])
+    np.testing.assert_allclose(record["ropes_true"][decision.chosen][action.agent], rope_after, atol=1e-6)
+    # benchmarks/rope_guard_study.py on it: every model judged the same candidates, the shipped verdicts
+    # as the decision gave them
+    counts = _load_benchmark("rope_guard_study").count([record], 0.01, settings.success_distance)
+    totals = {name: int(m.sum()) for name, m in counts.items()}
+    assert len(set(totals.values())) == 1 and totals["shipped"] > 0
+    assert counts["shipped"][1].sum() <= sum(c.keeps_grasp for c in decision.candidates)
