@@ -8,7 +8,10 @@ now, the model's verdict (keeps the rope in the band, or strands it) against the
 rope's centre line, after the pull, passes within `--truth-tolerance` of a cell of the full band.
 
 The models:
-- shipped: the verdict the policy logged (app/policy/deri_igp.py step 6; the other agents' ropes included);
+- logged: the verdict of the policy that made the dump (app/policy/deri_igp.py step 6, the other
+  agents' ropes included);
+- segment, logged band: the straight rope from the released pull point to the predicted box meets
+  the band as that policy had it (less REGRASP_INSET_M off its outer edge), the own-rope half of it;
 - segment, inset D: the straight rope from the released pull point to the predicted box meets the
   band less D all round;
 - segment + tail, inset D: the same, or the perceived rope beyond the grasp, dragged after the gripper
@@ -75,7 +78,7 @@ def verdicts(record: dict, k: int, bands: dict) -> dict[str, bool]:
     agent = record["agents"][a]
     pull, box = record["pull"][k], record["full_predicted"][k]
     tail = dragged_tail(agent["rope_seen"], record["grasp"][k], pull, record["box_now"])
-    out = {"shipped": bool(record["keeps"][k])}
+    out = {"logged": bool(record["keeps"][k]), "segment, logged band": rope_meets_band(pull, box, agent["band"])}
     for d in INSETS:
         band = bands[(a, d)]
         segment = rope_meets_band(pull, box, band)
