@@ -82,9 +82,9 @@ class PerfectPredictor(DeRiIGP):
         world = self.rig.agents[0].arm.world
         bands = {p.index: self._band_world(p) for p, _, _ in rows}
         # the ropes that meet their agent's band now (the rest have no grasp to lose); rope i is agent i's
-        held = {a: band for a, band in bands.items() if _meets(world.rope_points(a)[:, :2], band)}
+        held = {a: band for a, band in bands.items() if meets_band(world.rope_points(a)[:, :2], band)}
         # per candidate, (acting agent, the agents whose rope it takes out of their band)
-        self._lost = [(p.index, [a for a, band in held.items() if not _meets(r.ropes_world[a], band)])
+        self._lost = [(p.index, [a for a, band in held.items() if not meets_band(r.ropes_world[a], band)])
                       for (p, _, _), r in zip(rows, rehearsed)]
         if self.dump is not None:
             self._pending = _guard_record(self, rows, rehearsed, bands, world)
@@ -157,7 +157,7 @@ def _guard_record(policy: PerfectPredictor, rows, rehearsed, bands, world) -> di
             "ropes_true": [r.ropes_world for r in rehearsed]}
 
 
-def _meets(rope_xy: np.ndarray, band_xy: np.ndarray, tolerance: float = 0.03) -> bool:
+def meets_band(rope_xy: np.ndarray, band_xy: np.ndarray, tolerance: float = 0.03) -> bool:
     """Whether any point of the rope lies within `tolerance` of the band (rope_meets_band's tolerance)."""
     if len(band_xy) == 0 or len(rope_xy) == 0:
         return False

@@ -37,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.policy.deri_igp import rope_meets_band  # noqa: E402
 from app.settings import Settings  # noqa: E402
+from benchmarks.perfect_predictor import meets_band  # noqa: E402
 
 INSETS = (0.0, 0.03, 0.05, 0.08)
 
@@ -48,12 +49,6 @@ def dense(polyline: np.ndarray, step: float = 0.02) -> np.ndarray:
         n = max(int(np.ceil(np.linalg.norm(b - a) / step)), 1)
         out.append(a + (b - a) * (np.arange(1, n + 1) / n)[:, None])
     return np.concatenate(out)
-
-
-def meets(points: np.ndarray, band: np.ndarray, tolerance: float = 0.03) -> bool:
-    if len(points) == 0 or len(band) == 0:
-        return False
-    return bool(np.min(np.linalg.norm(points[:, None] - band[None], axis=2)) <= tolerance)
 
 
 def inset(band: np.ndarray, d: float, spacing: float = 0.03, directions: int = 16) -> np.ndarray:
@@ -83,13 +78,13 @@ def verdicts(record: dict, k: int, bands: dict) -> dict[str, bool]:
         band = bands[(a, d)]
         segment = rope_meets_band(pull, box, band)
         out[f"segment, inset {d:.2f} m"] = segment
-        out[f"segment + tail, inset {d:.2f} m"] = segment or meets(tail, band)
+        out[f"segment + tail, inset {d:.2f} m"] = segment or meets_band(tail, band)
     return out
 
 
 def rope_kept(rope_after: np.ndarray, band: np.ndarray, tolerance: float) -> bool:
     """The truth: the rope's centre line passes within `tolerance` of a cell of the (full) band."""
-    return meets(dense(rope_after), band, tolerance)
+    return meets_band(dense(rope_after), band, tolerance)
 
 
 def count(records: list[dict], tolerance: float, success_distance: float) -> dict[str, np.ndarray]:
