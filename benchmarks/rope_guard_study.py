@@ -18,7 +18,7 @@ The models:
   (a point u from the grasp stays while within u of the pull point, else is drawn towards it), does.
 
 Run: `.venv/bin/python benchmarks/perfect_predictor.py --seed 12000 --episodes 30 --dpn --dump --out
-runs/guard-dump-12000` (about 30 min on 2 cores), then
+runs/guard-dump-12000` (about 25 min on 2 cores), then
 `.venv/bin/python benchmarks/rope_guard_study.py runs/guard-dump-12000`.
 """
 
