@@ -124,9 +124,7 @@ class PerfectPredictor(DeRiIGP):
         if d is not None and self._pending is not None:
             self.dump.append({**self._pending, "box_now": d.box_world, "target": d.target_world,
                               "chosen": d.chosen if action is not None else -1,
-                              "predicted": np.array([c.predicted_world for c in d.candidates]),
-                              "keeps": np.array([c.keeps_grasp for c in d.candidates]),
-                              "scores": np.array([c.score for c in d.candidates])})
+                              "keeps": np.array([c.keeps_grasp for c in d.candidates])})
         self._pending = None
         return action
 
@@ -147,7 +145,7 @@ def _guard_record(policy: PerfectPredictor, rows, rehearsed, bands, world) -> di
         band = ground[p.band]
         agents[p.index] = {"rope_seen": (rope @ T[:3, :3].T + T[:3, 3])[:, :2],
                            "band_full": (band @ T[:3, :3].T + T[:3, 3])[:, :2], "band": bands[p.index],
-                           "T_world_base": T, "base": T[:2, 3], "length": p.agent.rope_length_m,
+                           "base": T[:2, 3], "length": p.agent.rope_length_m,
                            "rope_true": world.rope_points(p.index)[:, :2]}
     return {"agents": agents,
             "agent": np.array([p.index for p, _, _ in rows]),

@@ -61,6 +61,8 @@ def inset(band: np.ndarray, d: float, spacing: float = 0.03, directions: int = 1
 
 
 def dragged_tail(rope: np.ndarray, grasp: np.ndarray, pull: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """The perceived rope beyond the grasp (further from the box) after the gripper took the grasp to the
+    pull point: a point u from the grasp stays while within u of the pull point, else is drawn to u of it."""
     tail = rope[np.linalg.norm(rope - box, axis=1) > np.linalg.norm(grasp - box)]
     u = np.linalg.norm(tail - grasp, axis=1)
     away = tail - pull

@@ -120,9 +120,12 @@ def test_the_perfect_predictor_reads_where_the_box_really_goes(settings):
     assert record["chosen"] == decision.chosen
     np.testing.assert_array_equal(record["keeps"], [c.keeps_grasp for c in decision.candidates])
     np.testing.assert_allclose(record["ropes_true"][decision.chosen][action.agent], rope_after, atol=1e-6)
-    # benchmarks/rope_guard_study.py on it: every model judged the same candidates, the logged verdicts
-    # as the decision gave them
-    counts = _load_benchmark("rope_guard_study").count([record], 0.01, settings.success_distance)
-    totals = {name: int(m.sum()) for name, m in counts.items()}
-    assert len(set(totals.values())) == 1 and totals["logged"] > 0
-    assert counts["logged"][1].sum() <= sum(c.keeps_grasp for c in decision.candidates)
+    # benchmarks/rope_guard_study.py on it: it judges the candidates not exempt whose agent's rope meets
+    # its band now, and counts the logged verdicts as the decision gave them
+    study = _load_benchmark("rope_guard_study")
+    counts = study.count([record], 0.01, settings.success_distance)
+    held = {a: study.rope_kept(agent["rope_true"], agent["band_full"], 0.01) for a, agent in record["agents"].items()}
+    judged = [k for k, c in enumerate(decision.candidates) if held[c.agent]
+              and np.linalg.norm(record["full_predicted"][k] - target) >= settings.success_distance]
+    assert counts["logged"].sum() == len(judged) > 0
+    assert counts["logged"][1].sum() == sum(decision.candidates[k].keeps_grasp for k in judged)
