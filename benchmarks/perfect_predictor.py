@@ -80,7 +80,7 @@ class PerfectPredictor(DeRiIGP):
 
         rehearsed = [rehearse(self.rig, IGPAction(p.index, p.grasp, (pull,)), self.settings) for p, pull, _ in rows]
         world = self.rig.agents[0].arm.world
-        bands = {p.index: self._band_world(p) for p, _, _ in rows}
+        bands = {p.index: self._band_world(p.agent) for p, _, _ in rows}
         # the ropes that meet their agent's band now (the rest have no grasp to lose); rope i is agent i's
         held = {a: band for a, band in bands.items() if meets_band(world.rope_points(a)[:, :2], band)}
         # per candidate, (acting agent, the agents whose rope it takes out of their band)

@@ -14,7 +14,8 @@ from app.perception.maps import MapConfig, SRPMWindow, ground_to_map_pixel
 from app.perception.segmentation import ColourThresholds
 from app.policy.checkpoints import save_untrained_models
 from app.policy.deri_igp import (
-    METHOD_OPTIONS, DeRiIGP, PullReach, Tether, make_policy, plot_decision, rope_meets_band, score_outcomes,
+    METHOD_OPTIONS, DeRiIGP, PullReach, Tether, let_go_fraction, make_policy, plot_decision, rope_meets_band,
+    score_outcomes,
 )
 from app.policy.registry import METHODS, get_method
 from app.policy.subgoals import plan_gip, plan_lgp
@@ -367,6 +368,43 @@ def test_a_rope_from_a_sideways_pull_misses_the_band():
     assert rope_meets_band(np.array([-0.3, 0.0]), BOX_XY, BAND)  # pulled straight back: it crosses the band
     assert not rope_meets_band(np.array([-0.3, -0.7]), np.array([3.0, -0.9]), BAND)  # pulled aside
     assert not rope_meets_band(np.array([-0.3, 0.0]), BOX_XY, BAND[:0])  # no band: nothing to grasp
+
+
+def test_a_pull_ending_off_the_band_lets_go_back_over_it():
+    grasp = np.array([0.5, 0.0])  # in BAND
+    assert let_go_fraction(np.array([0.5, 0.2]), grasp, BAND) == 0.0  # it ends over the band already
+    t = let_go_fraction(np.array([-0.3, 0.0]), grasp, BAND)  # 0.8 m back, the band begins 0.7 m along
+    assert -0.3 + t * 0.8 == pytest.approx(0.37, abs=0.021)  # the first point within 3 cm of it
+    assert let_go_fraction(np.array([-0.3, 0.0]), np.array([-0.1, 0.0]), BAND) == 1.0  # none: back to the grasp
+    assert let_go_fraction(np.array([-0.3, 0.0]), grasp, BAND[:0]) == 0.0  # no band: nothing to go back for
+
+
+def test_only_a_pull_that_may_finish_goes_back_before_letting_go(models_dir, observation, settings):
+    target = np.asarray(observation.target_world, dtype=float)
+    went_back = 0
+    for seed in range(8):
+        policy = make_policy("deri-igp-gip", settings, models_dir, seed=seed)
+        policy.decide(observation)
+        decision = policy.last_decision
+        best = decision.candidates[decision.chosen]
+        agent = observation.agents[best.agent]
+        band = policy._band_world(agent)
+        finishing = replace(best, predicted_world=target)  # as if DPN predicted the box at the target
+        path = policy.pull_path(finishing, agent, target)
+        np.testing.assert_allclose(path[0], best.pull_base)
+        over = rope_meets_band(agent.to_world(best.pull_base)[:2], agent.to_world(best.pull_base)[:2], band)
+        assert len(path) == (1 if over else 2)
+        if len(path) == 2:  # back along the pull, towards the grasp, to the band, at the pull height
+            went_back += 1
+            back, along = path[1] - best.pull_base, best.start_base - best.pull_base
+            assert back[0] * along[1] - back[1] * along[0] == pytest.approx(0.0, abs=1e-9) and back[:2] @ along[:2] > 0
+            assert path[1][2] == best.pull_base[2]
+            assert settings.workspace.segment_violation(path[0], path[1]) is None
+            reached = rope_meets_band(agent.to_world(path[1])[:2], agent.to_world(path[1])[:2], band)
+            assert reached or np.allclose(path[1][:2], best.start_base[:2])
+        far = replace(best, predicted_world=target + np.array([settings.success_distance, 0.0]))
+        assert policy.pull_path(far, agent, target) == (best.pull_base,)  # not predicted to finish: as it is
+    assert went_back  # the scene has pulls of this kind
 
 
 def test_selection_sets_aside_candidates_that_strand_their_rope():

@@ -90,6 +90,15 @@ One decision, for all agents at once:
    ends it (seed 13011: a landing predicted at 0.19 m from the target came to rest at 0.217 m;
    13028: predicted 0.23 m). On seeds 13000-13099 this took deri-igp-gip from 88 to 90 of 100; on
    15000-17099 it left the counts as they were.
+10. Letting go where the next grasp can be (our addition). A pull predicted to leave the box within
+   the success distance is exempt from step 6, and such pulls often end at the edge of the reach,
+   where the released rope lies just beyond the grasp band or outside the camera's view. When the box
+   fell short, that agent had no rope left to grasp and the other could only pull the box towards
+   itself: 14 of deri-igp-gip's 47 failures over 800 fresh episodes (seeds 12015, 12070). So when
+   such a pull does not end over the agent's (inset) grasp band, the gripper goes back along it,
+   towards the grasp, to the first point over the band (at the latest the grasp itself) and lets go
+   there (IGPAction's second waypoint). Going back towards the grasp slackens the rope: the box stays
+   where the pull left it, and the rope is left where the arm can grasp it again.
 
 DeRi-Bot (grasp None): each gripper already holds its rope's end; there is no GPN. The held end (the
 tool centre point) is the pull's start and, drawn into s, the grasp pixel PPN and DPN see; the same
@@ -132,6 +141,7 @@ DECISION_THREADS = 4
 REGION_PEAK_FRACTION = 0.5  # the masked peak must be this share of the unmasked one to count as in-region
 REGRASP_INSET_M = 0.10  # the rope must cross the grasp band this far inside its outer edge: it does not
 # lie exactly straight after release, and a rope at the edge is often just out of reach
+LET_GO_STEP_M = 0.02  # how finely step 10 searches the way back from the pull point for the grasp band
 GRASP_SOURCES = ("gpn", "random", "held")
 # How far one more pull is assumed to carry the box in step 8's look-ahead: executed pulls of 0.5-1.2 m
 # moved it 0.35-0.8 m (runs/base7000, seeds 7000-7049); this stays below most of them.
@@ -312,7 +322,21 @@ class DeRiIGP(Policy):
         if result.declined:
             return None
         best = candidates[chosen]
-        return IGPAction(best.agent, best.grasp_base, (best.pull_base,))
+        return IGPAction(best.agent, best.grasp_base,
+                         self.pull_path(best, obs.agents[best.agent], np.asarray(obs.target_world, dtype=float)))
+
+    def pull_path(self, best: Candidate, agent: AgentObservation, target_world: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Step 10: the chosen pull, then, for one predicted to leave the box within the success
+        distance whose pull point is not over the agent's (inset) grasp band, the way back along it
+        to where the gripper lets go (`let_go_fraction`)."""
+        pull = np.asarray(best.pull_base, dtype=float)
+        if best.grasp_base is None or np.linalg.norm(best.predicted_world - target_world) >= self.settings.success_distance:
+            return (pull,)
+        back = np.asarray(best.start_base, dtype=float) - pull
+        t = let_go_fraction(agent.to_world(pull)[:2], agent.to_world(pull + back)[:2], self._band_world(agent))
+        if t == 0.0:
+            return (pull,)
+        return pull, pull + t * np.array([back[0], back[1], 0.0])  # at the pull height, as the pull ends
 
     def _outcome_maps(self, rows) -> np.ndarray:
         """Step 4: DPN's (B, w, w) outcome maps, one batch for every candidate of every agent.
@@ -451,7 +475,7 @@ class DeRiIGP(Policy):
         # DeRi-Bot never lets go of its rope: it needs no next grasp.
         needed = self.options.grasp != "held"
         proposals = list({id(p): p for p, _, _ in rows}.values())  # once per agent, not per candidate
-        bands = {id(p): self._band_world(p) if needed else None for p in proposals}
+        bands = {id(p): self._band_world(p.agent) if needed else None for p in proposals}
         box = np.asarray(obs.box_world, dtype=float)
         tethers = [t for t in (self._tether(p, bands[id(p)], box) for p in proposals) if t is not None] if needed else []
         result = score_outcomes(maps, np.stack([p.subgoal.mask for p, _, _ in rows]),
@@ -481,12 +505,12 @@ class DeRiIGP(Policy):
         end = p.agent.to_world(ground[np.argmin(np.linalg.norm(ground[:, :2], axis=1))])[:2]
         return Tether.now(p.index, end, float(length), band_world, box_world)
 
-    def _band_world(self, p: _Proposal) -> np.ndarray:
+    def _band_world(self, agent: AgentObservation) -> np.ndarray:
         """The agent's grasp band less its outer REGRASP_INSET_M, world x, y."""
-        ground = cell_ground_points(p.agent.frame.intrinsics, p.agent.calibration, self.config.size)[p.band]
+        ground = cell_ground_points(agent.frame.intrinsics, agent.calibration, self.config.size)[self._grasp_band(agent)]
         outer = np.max(np.linalg.norm(ground[:, :2], axis=1), initial=0.0)
         ground = ground[np.linalg.norm(ground[:, :2], axis=1) <= outer - REGRASP_INSET_M]
-        T = np.asarray(p.agent.T_world_base, dtype=float)
+        T = np.asarray(agent.T_world_base, dtype=float)
         return (ground @ T[:3, :3].T + T[:3, 3])[:, :2]
 
 
@@ -642,6 +666,22 @@ def rope_meets_band(pull_xy: np.ndarray, box_xy: np.ndarray, band_xy: np.ndarray
     t = np.clip((band_xy - a) @ d / max(float(d @ d), 1e-12), 0.0, 1.0)
     nearest = a + t[:, None] * d
     return bool(np.min(np.linalg.norm(band_xy - nearest, axis=1)) <= tolerance)
+
+
+def let_go_fraction(pull_xy: np.ndarray, grasp_xy: np.ndarray, band_xy: np.ndarray, tolerance: float = 0.03,
+                    step_m: float = LET_GO_STEP_M) -> float:
+    """How far back along a pull, as a fraction of its length (0: at the pull point, 1: at the grasp),
+    the gripper goes before letting go so that the rope's held point lies within `tolerance` of the
+    (inset) grasp band: the first such point from the pull point; 1 when none before the grasp is
+    (the rope is left where it was grasped, which the arm could reach)."""
+    a, d = np.asarray(pull_xy, float), np.asarray(grasp_xy, float) - np.asarray(pull_xy, float)
+    length = float(np.linalg.norm(d))
+    if len(band_xy) == 0 or length < 1e-9:
+        return 0.0
+    fractions = np.append(np.arange(0.0, length, step_m) / length, 1.0)
+    points = a + fractions[:, None] * d
+    over = np.min(np.linalg.norm(points[:, None] - np.asarray(band_xy, float)[None], axis=2), axis=1) <= tolerance
+    return float(fractions[int(np.argmax(over))]) if over.any() else 1.0
 
 
 def far_rope_end(obs: Observation) -> np.ndarray | None:
