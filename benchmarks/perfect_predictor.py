@@ -62,7 +62,9 @@ class PerfectPredictor(DeRiIGP):
     Every decision also audits step 6's rope guard: for each candidate, the guard's verdict (keeps
     every rope in its agent's grasp band, or strands one) against where the ropes really lay after
     its rehearsal. `audit` counts GUARD_CELLS ("guard's verdict, truth") over all candidates and over
-    the chosen ones, leaving out those the guard exempts (predicted within the success distance)."""
+    the chosen ones, leaving out those the guard exempts (predicted within the success distance).
+    The rehearsals try each candidate's pull alone: step 10's way back before letting go, added to the
+    chosen pull after the choice, is not in them."""
 
     rig = None
     noise_m = 0.0

@@ -52,7 +52,7 @@ class IGPAction:
 
     agent: int
     grasp: np.ndarray | None  # (x, y, z)
-    pull_path: tuple[np.ndarray, ...]  # waypoints after the grasp; the last is the pull point
+    pull_path: tuple[np.ndarray, ...]  # waypoints after the grasp, holding the rope; it is let go at the last
 
 
 class Policy:
