@@ -39,9 +39,10 @@ def describe_step(seed: int, rec: StepRecord) -> str:
         outcome = "stopped for the human partner"
     else:
         outcome = "pulled" if rec.grasped else "missed the rope"
+    # every waypoint: a baseline's lift and pull, or a learned pull and where it lets go (step 10)
+    path = " -> ".join(f"({p[0]:+.2f}, {p[1]:+.2f})" for p in rec.pull_world)
     return (f"  episode {seed} step {rec.step}: agent {rec.agent} grasp ({rec.grasp_world[0]:+.2f}, "
-            f"{rec.grasp_world[1]:+.2f}) -> pull ({rec.pull_world[-1][0]:+.2f}, {rec.pull_world[-1][1]:+.2f}), "
-            f"{outcome}; box to target {rec.distance:.3f} m")
+            f"{rec.grasp_world[1]:+.2f}) -> pull {path}, {outcome}; box to target {rec.distance:.3f} m")
 
 
 def turn_taking_for(rig: Rig, request: RigRequest, human_timeout: float) -> TurnTaking | None:
