@@ -42,7 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from app.event_log import read_events  # noqa: E402
 from app.perception.maps import pixel_blob  # noqa: E402
-from app.policy.deri_igp import DeRiIGP, peak_positions  # noqa: E402
+from app.policy.deri_igp import BAND_TOLERANCE_M, DeRiIGP, peak_positions  # noqa: E402
 from app.policy.types import IGPAction  # noqa: E402
 from benchmarks.failure_anatomy import CLASSES, episodes, failure_class  # noqa: E402
 
@@ -157,7 +157,7 @@ def _guard_record(policy: PerfectPredictor, rows, rehearsed, bands, world) -> di
             "ropes_true": [r.ropes_world for r in rehearsed]}
 
 
-def meets_band(rope_xy: np.ndarray, band_xy: np.ndarray, tolerance: float = 0.03) -> bool:
+def meets_band(rope_xy: np.ndarray, band_xy: np.ndarray, tolerance: float = BAND_TOLERANCE_M) -> bool:
     """Whether any point of the rope lies within `tolerance` of the band (rope_meets_band's tolerance)."""
     if len(band_xy) == 0 or len(rope_xy) == 0:
         return False

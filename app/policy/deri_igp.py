@@ -143,6 +143,7 @@ DECISION_THREADS = 4
 REGION_PEAK_FRACTION = 0.5  # the masked peak must be this share of the unmasked one to count as in-region
 REGRASP_INSET_M = 0.10  # the rope must cross the grasp band this far inside its outer edge: it does not
 # lie exactly straight after release, and a rope at the edge is often just out of reach
+BAND_TOLERANCE_M = 0.03  # a rope point this near a band cell lies on it: about a map cell's footprint
 LET_GO_STEP_M = 0.02  # how finely step 10 searches the way back from the pull point for the grasp band
 GRASP_SOURCES = ("gpn", "random", "held")
 # How far one more pull is assumed to carry the box in step 8's look-ahead: executed pulls of 0.5-1.2 m
@@ -335,7 +336,7 @@ class DeRiIGP(Policy):
         if best.grasp_base is None or np.linalg.norm(best.predicted_world - target_world) >= self.settings.success_distance:
             return (pull,)
         back = np.asarray(best.start_base, dtype=float) - pull
-        t = let_go_fraction(agent.to_world(pull)[:2], agent.to_world(pull + back)[:2], self._band_world(agent))
+        t = let_go_fraction(agent.to_world(pull)[:2], agent.to_world(best.start_base)[:2], self._band_world(agent))
         if t == 0.0:
             return (pull,)
         return pull, pull + t * np.array([back[0], back[1], 0.0])  # at the pull height, as the pull ends
@@ -659,7 +660,8 @@ class PullReach:
         return best
 
 
-def rope_meets_band(pull_xy: np.ndarray, box_xy: np.ndarray, band_xy: np.ndarray, tolerance: float = 0.03) -> bool:
+def rope_meets_band(pull_xy: np.ndarray, box_xy: np.ndarray, band_xy: np.ndarray,
+                    tolerance: float = BAND_TOLERANCE_M) -> bool:
     """Whether the straight rope from the released pull point to the box passes within `tolerance`
     (about a map cell's footprint) of a point of the (inset) grasp band: step 6 of the module's note."""
     if len(band_xy) == 0:
@@ -670,7 +672,7 @@ def rope_meets_band(pull_xy: np.ndarray, box_xy: np.ndarray, band_xy: np.ndarray
     return bool(np.min(np.linalg.norm(band_xy - nearest, axis=1)) <= tolerance)
 
 
-def let_go_fraction(pull_xy: np.ndarray, grasp_xy: np.ndarray, band_xy: np.ndarray, tolerance: float = 0.03,
+def let_go_fraction(pull_xy: np.ndarray, grasp_xy: np.ndarray, band_xy: np.ndarray, tolerance: float = BAND_TOLERANCE_M,
                     step_m: float = LET_GO_STEP_M) -> float:
     """How far back along a pull, as a fraction of its length (0: at the pull point, 1: at the grasp),
     the gripper goes before letting go so that the rope's held point lies within `tolerance` of the
