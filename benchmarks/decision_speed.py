@@ -1,4 +1,4 @@
-"""Benchmark: one full DeRi-IGP decision for two agents at the cpu preset (goal: <= 150 ms median).
+"""Benchmark: one full DeRi-IGP decision for two agents at the cpu preset (goal: <= 100 ms median).
 
 A decision here is what happens between the cameras' frames and the action: perception of both
 frames (observe(): perceive + the full-resolution labels), then the policy (subgoal, maps, GPN for both
@@ -142,7 +142,7 @@ def main() -> None:
                 agent.camera = camera
             rig.close()
     console.print(table)
-    console.print(f"goal: <= 150 ms median; {os.cpu_count()} CPUs ({cpu_model()}), load average "
+    console.print(f"goal: <= 100 ms median; {os.cpu_count()} CPUs ({cpu_model()}), load average "
                   f"{os.getloadavg()[0]:.1f}. The first row's threads are what `deri run` decides with here. Other "
                   "work on the machine slows the wall times; with one thread the CPU time is about what a "
                   "decision takes on an otherwise idle machine")
