@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sim_fakes.physics import Physics, physics_for_seed
+
 BOX_DEPTH_RANGE = (0.10, 0.15)
 BOX_HEIGHT_RANGE = (0.05, 0.10)
 BOX_WIDTH_RANGE = (0.10, 0.20)
@@ -53,6 +55,7 @@ class Scenario:
     rope_lengths: tuple[float, ...]
     rope_end_xy: tuple[tuple[float, float], ...]
     target_xy: tuple[float, float]
+    physics: Physics  # floor, box and rope (sim_fakes/physics.py), drawn from the seed's own stream
 
 
 def in_view(agent: AgentPlacement, p: np.ndarray) -> bool:
@@ -101,6 +104,7 @@ def draw_scenario(seed: int, n_agents: int = 2, max_tries: int = 10_000) -> Scen
             rope_lengths=tuple(float(r) for r in ropes),
             rope_end_xy=tuple(ends),
             target_xy=(float(target[0]), float(target[1])),
+            physics=physics_for_seed(seed),
         )
     raise RuntimeError(f"no valid scenario for seed {seed} with {n_agents} agents")
 
@@ -189,7 +193,7 @@ def draw_fixed_position_scenario(seed: int, max_tries: int = 10_000) -> Scenario
             continue
         return Scenario(seed=seed, agents=agents, box_size=_box_size(rng), box_xy=(float(box[0]), float(box[1])),
                         rope_lengths=tuple(ropes), rope_end_xy=tuple(ends),
-                        target_xy=(float(target[0]), float(target[1])))
+                        target_xy=(float(target[0]), float(target[1])), physics=physics_for_seed(seed))
     raise RuntimeError(f"no valid fixed-position scenario for seed {seed}")
 
 
@@ -206,7 +210,8 @@ def draw_distant_scenario(seed: int, index: int) -> Scenario:
     end = _rope_end(rng, agent, rng.uniform(*ROPE_END_AHEAD))
     rope = float(np.linalg.norm(np.array(end) - box) + rng.uniform(*ROPE_SLACK_RANGE))
     return Scenario(seed=seed, agents=(agent,), box_size=_box_size(rng), box_xy=(float(box[0]), float(box[1])),
-                    rope_lengths=(rope,), rope_end_xy=(end,), target_xy=(DISTANT_TARGET_AHEAD, 0.0))
+                    rope_lengths=(rope,), rope_end_xy=(end,), target_xy=(DISTANT_TARGET_AHEAD, 0.0),
+                    physics=physics_for_seed(seed))
 
 
 def draw_task_scenario(task: str, seed: int, n_agents: int, index: int = 0) -> Scenario:

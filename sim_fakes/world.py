@@ -4,11 +4,18 @@ agent, and per agent a kinematic UR5e, a two-finger gripper and a D455-like came
 Ropes are explicit capsule chains (MuJoCo 4 has no <composite>) hanging off the box body itself:
 the tie is a joint of the kinematic tree, not an equality constraint, which is cheaper and stays
 stable when a hand pulls a taut rope. Links bend on two hinges (yaw, pitch) rather than a ball
-joint: a rope's twist does not matter here, and it simulated 1.6x faster with the same box paths. Ropes touch only the floor, which keeps contacts (the main cost) few.
-Arms and fingers are mocap bodies posed from the UR5e kinematics: they are seen, never collide.
-A grasp switches on a `connect` between the hand and the rope link under the fingers.
-"""
+joint: a rope's twist does not matter here, and it simulated 1.6x faster with the same box paths.
+The floor, the box, the rope and their friction, mass and stiffness come from the scenario's
+physics (sim_fakes/physics.py).
 
+Contacts are chosen by contype/conaffinity bits (CONTACT_BITS): a rope touches the floor, the box,
+the other ropes and the robots' bases (pedestal and camera mast), never itself (a rope lying in
+waves on the floor does not cross itself, and its own links would be most of the pairs). Arms and
+fingers are mocap bodies posed from the UR5e kinematics: they are seen, never collide (a kinematic
+arm would push with infinite force, empty-handed moves may jump, and the held rope hangs against the
+wrist). A grasp switches on a `connect` between the hand and the rope link between the fingers
+(sim_fakes/gripper.py decides whether the fingers enclose it).
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -18,17 +25,37 @@ import numpy as np
 
 from app.hardware.ur5e import kinematics as ur5e
 from sim_fakes.appearance import PLAIN, Appearance
+from sim_fakes.physics import NOMINAL, Physics
 from sim_fakes.scenario import Scenario
 
 TIMESTEP = 0.010  # 8, 10 and 12 ms gave the same box paths to a few mm; 10 ms keeps a margin
-ROPE_RADIUS = 0.008
 ROPE_LINK_LENGTH = 0.15  # 2.5-4.0 m ropes get 17-27 links: fast, still fine enough to grasp
-BOX_MASS = 0.6
+# The nominal rope's radius, for the Robotiq emulator's stop position (sim_fakes/world_follower.py);
+# a world's own rope is scenario.physics.
+ROPE_RADIUS = NOMINAL.rope_radius_m
+ROPE_JOINT_DAMPING = 0.002  # N m s/rad: calms the light links without slowing a pull
 # Constraint stiffness (time constant, damping ratio): MuJoCo wants the time constant at least twice
 # the timestep; these are softer still, which keeps a taut rope between a hand and the box stable.
 EQUALITY_SOLREF = "0.05 1"
 CONTACT_SOLREF = "0.03 1"
-FLOOR_FRICTION = 0.5
+
+
+class CONTACT_BITS:
+    """contype/conaffinity bits: a pair collides when one's contype meets the other's conaffinity."""
+
+    FLOOR = 1
+    BOX = 2
+    BASE = 4  # robot pedestals and camera masts
+    FIRST_ROPE = 8  # rope i has the bit FIRST_ROPE << i
+    MAX_ROPES = 28
+
+    @staticmethod
+    def rope(i: int) -> int:
+        return CONTACT_BITS.FIRST_ROPE << i
+
+    @staticmethod
+    def all_ropes(n: int) -> int:
+        return sum(CONTACT_BITS.rope(i) for i in range(n))
 
 CAMERA_HEIGHT = 1.0  # camera on a mast at the back of the base, looking down at the floor ahead
 CAMERA_BACK = 0.12
@@ -85,12 +112,21 @@ def _quat_yaw(yaw: float) -> str:
     return f"{np.cos(yaw / 2)} 0 0 {np.sin(yaw / 2)}"
 
 
-def _rope_xml(i: int, points: np.ndarray, tie_in_box: np.ndarray) -> str:
-    """Nested capsule links following `points` (spacing ROPE_LINK_LENGTH), the first tied to the box."""
+def rope_hinge_stiffness(physics: Physics) -> float:
+    """N m/rad per hinge: a rope of flexural rigidity EI bent by an angle over one link of length L
+    has a curvature of angle / L, so a moment of EI / L per radian."""
+    return physics.rope_bend_stiffness / ROPE_LINK_LENGTH
+
+
+def _rope_xml(i: int, points: np.ndarray, tie_in_box: np.ndarray, physics: Physics) -> str:
+    """Nested capsule links following `points` (spacing ROPE_LINK_LENGTH), the first tied to the box.
+    The hinges' springs rest at the laid shape (qpos 0)."""
     seg = np.diff(points, axis=0)
     yaws = np.arctan2(seg[:, 1], seg[:, 0])
-    joints = ('<joint type="hinge" axis="0 0 1" damping="0.002" armature="0.0002"/>'
-              '<joint type="hinge" axis="0 1 0" damping="0.002" armature="0.0002"/>')
+    k = rope_hinge_stiffness(physics)
+    joint = f'damping="{ROPE_JOINT_DAMPING}" armature="0.0002" stiffness="{k}"'
+    joints = (f'<joint type="hinge" axis="0 0 1" {joint}/>'
+              f'<joint type="hinge" axis="0 1 0" {joint}/>')
     xml = []
     for k, yaw in enumerate(yaws):
         if k == 0:  # in the box's frame, which starts unrotated
@@ -99,7 +135,7 @@ def _rope_xml(i: int, points: np.ndarray, tie_in_box: np.ndarray) -> str:
             pose = f'pos="{ROPE_LINK_LENGTH} 0 0" quat="{_quat_yaw(yaw - yaws[k - 1])}"'
         xml.append(
             f'<body name="rope{i}_{k}" {pose}>{joints}'
-            f'<geom class="rope" fromto="0 0 0 {ROPE_LINK_LENGTH} 0 0"/>'
+            f'<geom class="rope{i}" fromto="0 0 0 {ROPE_LINK_LENGTH} 0 0"/>'
         )
     return "".join(xml) + "</body>" * len(yaws)
 
@@ -131,7 +167,7 @@ def layout_ropes(scenario: Scenario) -> list[RopeLayout]:
         path = rope_path(start, np.array(end), length)
         layouts.append(
             RopeLayout(
-                attach_box=np.array([rim[0], rim[1], ROPE_RADIUS - height / 2]),
+                attach_box=np.array([rim[0], rim[1], scenario.physics.rope_radius_m - height / 2]),
                 points=_resample(path, ROPE_LINK_LENGTH),
             )
         )
@@ -155,7 +191,12 @@ def build_mjcf(scenario: Scenario, with_human: bool = False, appearance: Appeara
     ropes = layout_ropes(scenario)
     T_cam = T_base_camera()
     bodies, equalities, cameras = [], [], []
-    rope_bodies = "".join(_rope_xml(i, layout.points, layout.attach_box) for i, layout in enumerate(ropes))
+    physics = scenario.physics
+    rope_bodies = "".join(_rope_xml(i, layout.points, layout.attach_box, physics) for i, layout in enumerate(ropes))
+    if len(ropes) > CONTACT_BITS.MAX_ROPES:
+        raise ValueError(f"the world has contact bits for {CONTACT_BITS.MAX_ROPES} ropes, not {len(ropes)}")
+    bits = CONTACT_BITS
+    every_rope = bits.all_ropes(len(ropes))
     for i, agent in enumerate(scenario.agents):
         T_world_cam = agent.T_world_base() @ T_cam
         x_axis = T_world_cam[:3, 0]
@@ -165,11 +206,12 @@ def build_mjcf(scenario: Scenario, with_human: bool = False, appearance: Appeara
             f'<camera name="cam{i}" pos="{p[0]} {p[1]} {p[2]}" fovy="{CAMERA_FOVY_DEG}" '
             f'xyaxes="{x_axis[0]} {x_axis[1]} {x_axis[2]} {y_axis_mj[0]} {y_axis_mj[1]} {y_axis_mj[2]}"/>'
         )
-        # Base pedestal, arm link capsules, hand and fingers: all kinematic (mocap) and collision-free.
+        # Base pedestal and camera mast: fixed, ropes catch on them. Arm link capsules, hand and
+        # fingers: kinematic (mocap) and collision-free.
         bodies.append(
             f'<body name="base{i}" pos="{agent.x} {agent.y} 0" quat="{_quat_yaw(agent.yaw)}">'
-            f'<geom class="arm" type="cylinder" size="0.075 0.045" pos="0 0 0.045"/>'
-            f'<geom class="arm" type="box" size="0.02 0.02 {CAMERA_HEIGHT / 2}" '
+            f'<geom name="base{i}" class="base" type="cylinder" size="0.075 0.045" pos="0 0 0.045"/>'
+            f'<geom name="mast{i}" class="base" type="box" size="0.02 0.02 {CAMERA_HEIGHT / 2}" '
             f'pos="{-CAMERA_BACK - 0.04} 0 {CAMERA_HEIGHT / 2}"/></body>'
         )
         for k in range(6):
@@ -197,6 +239,12 @@ def build_mjcf(scenario: Scenario, with_human: bool = False, appearance: Appeara
         bodies.append(body)
         equalities.extend(grasps)
     rgba = lambda c: " ".join(str(v) for v in c)  # noqa: E731
+    rope_classes = "".join(
+        f'<default class="rope{i}"><geom type="capsule" size="{physics.rope_radius_m}" '
+        f'mass="{physics.rope_mass_per_m * ROPE_LINK_LENGTH}" rgba="{rgba(look.rope_rgba)}" '
+        f'solref="{CONTACT_SOLREF}" friction="{physics.rope_floor_friction}" contype="{bits.rope(i)}" '
+        f'conaffinity="{bits.FLOOR | bits.BOX | bits.BASE | (every_rope & ~bits.rope(i))}"/></default>'
+        for i in range(len(ropes)))
     return f"""
 <mujoco model="deri-world">
   <option timestep="{TIMESTEP}" integrator="implicitfast" cone="elliptic"/>
@@ -210,22 +258,22 @@ def build_mjcf(scenario: Scenario, with_human: bool = False, appearance: Appeara
   </asset>
   <default>
     <equality solref="{EQUALITY_SOLREF}"/>
-    <default class="rope">
-      <geom type="capsule" size="{ROPE_RADIUS}" density="500" rgba="{rgba(look.rope_rgba)}" solref="{CONTACT_SOLREF}"
-            contype="2" conaffinity="0" friction="{FLOOR_FRICTION}"/>
-    </default>
+    {rope_classes}
+    <default class="base"><geom rgba="{rgba(ARM_RGBA)}" contype="{bits.BASE}" conaffinity="{every_rope}"/></default>
     <default class="arm"><geom rgba="{rgba(ARM_RGBA)}" contype="0" conaffinity="0"/></default>
     <default class="finger"><geom rgba="{rgba(FINGER_RGBA)}" contype="0" conaffinity="0"/></default>
     <default class="glove"><geom rgba="{rgba(GLOVE_RGBA)}" contype="0" conaffinity="0"/></default>
   </default>
   <worldbody>
     {look.light_xml()}
-    <geom name="floor" type="plane" size="12 12 0.1" material="floor" contype="1" conaffinity="3"
-          friction="{FLOOR_FRICTION}"/>
+    <!-- MuJoCo takes the larger friction of a pair: the floor's is nil, so the rope's and the box's decide -->
+    <geom name="floor" type="plane" size="12 12 0.1" material="floor" contype="{bits.FLOOR}"
+          conaffinity="{bits.BOX | every_rope}" friction="0 0.005 0.0001"/>
     <body name="box" pos="{bx} {by} {height / 2}">
       <freejoint/>
-      <geom name="box" type="box" size="{depth / 2} {width / 2} {height / 2}" mass="{BOX_MASS}"
-            rgba="{rgba(look.box_rgba)}" friction="{FLOOR_FRICTION}"/>
+      <geom name="box" type="box" size="{depth / 2} {width / 2} {height / 2}" mass="{physics.box_mass_kg}"
+            rgba="{rgba(look.box_rgba)}" friction="{physics.box_floor_friction}"
+            contype="{bits.BOX}" conaffinity="{bits.FLOOR | every_rope}"/>
       <geom name="indicator" type="cylinder" size="0.025 0.002" pos="0 0 {height / 2 + 0.002}"
             rgba="{rgba(look.indicator_rgba)}" contype="0" conaffinity="0" mass="0.001"/>
       {rope_bodies}
@@ -273,6 +321,16 @@ class SimWorld:
     @property
     def time(self) -> float:
         return float(self.data.time)
+
+    @property
+    def physics(self) -> Physics:
+        return self.scenario.physics
+
+    def equality_force(self, eq: int) -> float:
+        """The magnitude of the force an active equality constraint exerted in the last step (N)."""
+        d = self.data
+        rows = (d.efc_type[:d.nefc] == mujoco.mjtConstraint.mjCNSTR_EQUALITY) & (d.efc_id[:d.nefc] == eq)
+        return float(np.linalg.norm(d.efc_force[:d.nefc][rows]))
 
     def step(self, seconds: float, on_step=None) -> None:
         """Advance physics by `seconds`; on_step(t) runs before each step (moving mocap bodies)."""

@@ -50,6 +50,7 @@ def draw_datagen_scenario(seed: int, max_tries: int = 1000, second_rope_scenes: 
     from sim_fakes.scenario import (
         BOX_DEPTH_RANGE, BOX_HEIGHT_RANGE, BOX_WIDTH_RANGE, ROPE_LENGTH_RANGE, AgentPlacement, Scenario,
     )
+    from sim_fakes.physics import physics_for_seed
 
     rng = np.random.default_rng([seed, 0xDA7A])
     for _ in range(max_tries):
@@ -74,7 +75,8 @@ def draw_datagen_scenario(seed: int, max_tries: int = 1000, second_rope_scenes: 
         scenario = Scenario(seed=seed, agents=(AgentPlacement(0.0, 0.0, 0.0),), box_size=size,
                             box_xy=(float(box[0]), float(box[1])), rope_lengths=(float(rope),),
                             rope_end_xy=((float(end[0]), float(end[1])),),
-                            target_xy=(float(box[0]), float(box[1])))  # unused: targets come in hindsight
+                            target_xy=(float(box[0]), float(box[1])),  # unused: targets come in hindsight
+                            physics=physics_for_seed(seed))
         # Its own stream, so that the one-rope scenes stay what they were whatever the fraction.
         second = np.random.default_rng([seed, 0x2A0E])
         return with_second_rope(scenario, second) if second.random() < second_rope_scenes else scenario
