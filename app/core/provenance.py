@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import hashlib
 import platform
 import subprocess
 from importlib import metadata
@@ -87,5 +88,20 @@ def _git_state(module_file: Path) -> tuple[str | None, bool | None]:
 
 
 def software_version() -> str:
-    """The installed deri's version, or "unknown" when it runs from a folder that was never installed."""
-    return _version("deri") or "unknown"
+    """The deri that runs, in one word: in a git checkout the installed version with the commit as its
+    local part (PEP 440), `0.1.0+g1261ae7d0c1f` (`.dirty` with uncommitted changes); outside one, the
+    installed version; "unknown" for a folder that is neither."""
+    record = _collect()
+    version = record["deri"] or "unknown"
+    if record["git_commit"]:
+        version += f"+g{record['git_commit'][:12]}" + (".dirty" if record["git_dirty"] else "")
+    return version
+
+
+def file_sha256(path: Path) -> str:
+    """The SHA-256 of a file's bytes, read in pieces."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for piece in iter(lambda: f.read(1 << 20), b""):
+            digest.update(piece)
+    return digest.hexdigest()

@@ -54,9 +54,13 @@ def _last_byte(path: Path) -> bytes:
 
 
 class EventLog:
-    def __init__(self, path: Path, fsync: bool = False):
+    """`stamp`: fields written into every event (a study session's attempt number), so that each
+    line says which run of the log it belongs to."""
+
+    def __init__(self, path: Path, fsync: bool = False, stamp: dict | None = None):
         self.path = path
         self.fsync = fsync
+        self.stamp = dict(stamp or {})
         self._failed = False
         try:
             cut = path.exists() and path.stat().st_size > 0 and _last_byte(path) != b"\n"
@@ -68,7 +72,7 @@ class EventLog:
 
     def write(self, event: dict) -> None:
         try:
-            self._file.write(json.dumps(_clean(event)) + "\n")
+            self._file.write(json.dumps(_clean({**event, **self.stamp})) + "\n")
             self._file.flush()
             if self.fsync:
                 os.fsync(self._file.fileno())
