@@ -88,9 +88,15 @@ def _git_state(module_file: Path) -> tuple[str | None, bool | None]:
 
 
 def software_version() -> str:
-    """The deri that runs, in one word: in a git checkout the installed version with the commit as its
-    local part (PEP 440), `0.1.0+g1261ae7d0c1f` (`.dirty` with uncommitted changes); outside one, the
-    installed version; "unknown" for a folder that is neither."""
+    """The installed deri's version, or "unknown" when it runs from a folder that was never installed.
+    Checkpoints compare it: it names the release, not the commit (see `build_version`)."""
+    return _version("deri") or "unknown"
+
+
+def build_version() -> str:
+    """The deri that runs, in one word, for records people audit: in a git checkout the release with
+    the commit as its local part (PEP 440), `0.1.0+g1261ae7d0c1f` (`.dirty` with uncommitted
+    changes); outside one, the installed version; "unknown" for a folder that is neither."""
     record = _collect()
     version = record["deri"] or "unknown"
     if record["git_commit"]:
