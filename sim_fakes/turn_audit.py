@@ -18,7 +18,7 @@ from app.recording.event_log import EventLog
 from app.policy.tda import TensionDriven
 from app.rig.rig import RigRequest
 from app.rig.devices import open_episode
-from app.control.runner import turn_taking_for
+from app.control.turn_taking import turn_taking_for
 from app.core.settings import Settings
 from sim_fakes.arm import ABORT_POLL_PERIOD
 

@@ -20,6 +20,9 @@ from app.policy.registry import check_protocol, method_names
 class HumanPartner(str, Enum):
     none = "none"
     sim = "sim"
+    camera = "camera"
+    keys = "keys"
+    camera_keys = "camera+keys"
 
 
 class HumanBehaviour(str, Enum):
@@ -51,9 +54,11 @@ def run(
                                     f"with --fake also {', '.join(method_names(fake_only=True))}."),
     out: Path = typer.Option(Path("runs/latest"), "--out", help="Folder for summary.json, events.jsonl, PNGs."),
     human: HumanPartner = typer.Option(HumanPartner.none, "--human",
-                                       help="A human partner with priority: sim is the simulated one (--fake)."),
+                                       help="A human partner with priority: sim is the simulated one (--fake); "
+                                            "on UR5e arms seen by the glove in the cameras, a key pressed in "
+                                            "the terminal, or both (with --camera fake the simulated one acts)."),
     human_behaviour: HumanBehaviour = typer.Option(HumanBehaviour.cooperative, "--human-behaviour",
-                                                   help="How the simulated human acts."),
+                                                   help="How the simulated human acts (--fake, --camera fake)."),
     human_timeout: float = typer.Option(5.0, "--human-timeout", min=0.5, max=120.0,
                                         help="Seconds the human must be idle before a robot acts."),
     models: Optional[Path] = typer.Option(None, "--models",
@@ -68,6 +73,12 @@ def run(
     protocol: str = typer.Option("paper", "--protocol",
                                  help=f"Episode rules: {' or '.join(PROTOCOLS)} (paper: Section V-C, no method "
                                       "stops early; settle: any may end inside the success distance)."),
+    view: bool = typer.Option(False, "--view",
+                              help="Show the run live in a Rerun viewer (one already running, or one it starts): "
+                                   "each agent's colour, depth and segmentation, the policy's maps, every "
+                                   "candidate pull and the chosen one, the box's path, the human partner."),
+    rrd: Optional[Path] = typer.Option(None, "--rrd", help="Save the same view to this Rerun file (.rrd; open it "
+                                       "with `rerun FILE`); a study session saves view.rrd beside its log."),
 ) -> None:
     """Run goal-reaching episodes and report SR, SO, FO and SC."""
     params = dict(fake=fake, robot=robot, camera=camera, agents=agents, episodes=episodes, seed=seed,
@@ -76,7 +87,7 @@ def run(
                   record=str(record) if record else None, replay=str(replay) if replay else None,
                   config=str(config) if config else None, models=str(models) if models else None,
                   with_=with_, without=without, protocol=protocol)
-    execute_run(params, out, session, survey)
+    execute_run(params, out, session, survey, view=view, rrd=rrd)
 
 
 def _log_hardware_to(path: Path) -> None:
@@ -114,7 +125,7 @@ def _operator_confirms(question: str) -> bool:
 
 
 def execute_run(params: dict, out: Path, session_folder: Path | None, survey: bool,
-                seeds: list[int] | None = None) -> None:
+                seeds: list[int] | None = None, view: bool = False, rrd: Path | None = None) -> None:
     """Check the run's parameters, run it (into a study session when given), report it."""
     from dataclasses import replace
 
@@ -137,6 +148,9 @@ def execute_run(params: dict, out: Path, session_folder: Path | None, survey: bo
         raise UserError("say where to run: --fake for the MuJoCo world, or --robot ur5e --host H --camera d455|fake")
     if human == "sim" and not fake:
         raise UserError("--human sim is the simulated partner of the fake world: add --fake")
+    if human not in ("none", "sim") and fake:
+        raise UserError(f"--human {human} watches a partner beside UR5e arms (--robot ur5e); the fake world's "
+                        "partner is --human sim")
     if fake:
         if config_path or robot or params.get("hosts"):
             raise UserError("--fake runs the fake world's own arms: --robot, --host and --config are for UR5e arms "
@@ -151,6 +165,8 @@ def execute_run(params: dict, out: Path, session_folder: Path | None, survey: bo
             load_rig_config(config_path) if config_path else None, robot, camera, params.get("hosts", []),
             params.get("serials", []), params.get("record"), params.get("replay"), _operator_confirms)
         params = {**params, "robot": request.robot, "camera": request.camera, "agents": request.n_agents}
+        if human != "none":
+            request = replace(request, human=human, human_behaviour=params["human_behaviour"])
         robot = f"{request.robot} at {', '.join(a.host for a in request.agents)}, camera {request.camera}"
     if params.get("max_steps"):  # the flag over the config file's settings
         settings = replace(settings, max_steps=params["max_steps"])
@@ -179,9 +195,14 @@ def execute_run(params: dict, out: Path, session_folder: Path | None, survey: bo
                   f"{len(seeds)} episode(s) from seed {seeds[0] if seeds else '-'}, policy {what['name']}, "
                   f"protocol {protocol}{partner}, "
                   f"output in {out}")
+    from app.control.live_view import open_live_view, session_rrd
+
+    live = open_live_view(view, rrd if rrd is not None or session is None else session_rrd(session.folder))
+    if live is not None and live.recording.notice:
+        console.print(live.recording.notice, highlight=False)
     try:
         summary = run_episodes(request, settings, chosen, seeds, out, console, params["human_timeout"], session,
-                               what)
+                               what, observer=live)
     except BaseException:
         if session is not None:
             try:
@@ -189,8 +210,12 @@ def execute_run(params: dict, out: Path, session_folder: Path | None, survey: bo
             except WriteFailed:  # a full disk: session.json keeps "running", which says as much
                 pass
         raise
+    finally:
+        if live is not None:
+            live.close()  # the .rrd complete however the run ended
     _print_summary(summary, f"{what['name']} ({protocol})")
-    console.print(f"wrote {out / 'summary.json'}, {out / 'events.jsonl'} and the episode PNG(s)")
+    saved = f"; the view in {live.recording.rrd}" if live is not None and live.recording.rrd is not None else ""
+    console.print(f"wrote {out / 'summary.json'}, {out / 'events.jsonl'} and the episode PNG(s){saved}")
     if session is not None:
         session.update(status="run complete")
         if survey and session.survey() is None:

@@ -16,6 +16,7 @@ from app.core.frames import Frame
 from app.hardware.interfaces import ArmFault, MotionAborted, ProtectiveStop
 from app.hardware.motion_guard import PoseRefused
 
+from app.control.episode_observer import EpisodeObserver
 from app.control.igp import retreat
 from app.perception.geometry import transform
 from app.perception.segmentation import ColourThresholds
@@ -78,20 +79,18 @@ def _begin_turn(rig: Rig, settings: Settings, turns: TurnTaking | None, log: Eve
     """Wait for the robots' turn (when a human partner takes part), then bring every arm out of the
     cameras' view. False when the human interrupted the retreat: the turn is theirs again."""
     if turns is not None:
-        record = turns.wait_for_turn()
-        for start, end, reasons in record.activity:
-            log.write({"type": "human", "episode_seed": seed, "start": start, "end": end, "reasons": list(reasons)})
+        turns.wait_for_turn()  # its human actions and the wait go to the log (TurnTaking.attach)
     try:
-        for agent in rig.agents:
-            with _watched(agent.arm, turns):
+        for i, agent in enumerate(rig.agents):
+            with _watched(agent.arm, turns, i):
                 retreat(agent.arm, settings)
     except MotionAborted:
         return False
     return True
 
 
-def _watched(arm, turns: TurnTaking | None):
-    return arm.watching(turns.human_active) if turns is not None else nullcontext()
+def _watched(arm, turns: TurnTaking | None, agent: int):
+    return turns.watch(arm, agent) if turns is not None else nullcontext()
 
 
 def run_episode(
@@ -105,18 +104,32 @@ def run_episode(
     turns: TurnTaking | None = None,
     frames: Callable[[int], FrameSink] | None = None,
     box_may_be_unseen: bool = False,
+    observer: EpisodeObserver | None = None,
 ) -> EpisodeResult:
     """One episode; with `turns`, every robot action waits for the human partner's idle timeout.
     `frames(step)` gives where the frames seen after that step go (step 0: before the first).
-    `box_may_be_unseen` (distant-acquisition): while a rope is seen, an unseen box does not end it."""
+    `box_may_be_unseen` (distant-acquisition): while a rope is seen, an unseen box does not end it.
+    `observer` is told each observation, decision, human event and step as it happens (the live view)."""
+    watcher = observer or EpisodeObserver()
     sink = frames or (lambda step: None)
     thresholds = thresholds or ColourThresholds()
     target = np.asarray(rig.target_world, dtype=float)
-    for agent in rig.agents:  # arms start out of the cameras' view, but for one holding its rope's end
+    if turns is not None:  # every human action, wait and stop into this episode's log
+        def human_event(event: dict) -> None:
+            log.write({"type": event["type"], "episode_seed": seed, **event})
+            watcher.human_event(event)
+        turns.attach(human_event)
+    for i, agent in enumerate(rig.agents):  # arms start out of the cameras' view, but for one holding its rope's end
         if not agent.gripper.is_grasping():
-            retreat(agent.arm, settings)
+            try:
+                with _watched(agent.arm, turns, i):
+                    retreat(agent.arm, settings)
+            except MotionAborted:
+                pass  # the human acts: the first turn's wait comes before any other motion
     policy.begin_episode(rig.truth)
+    watcher.episode_begins(seed, rig)
     obs = observe(rig, settings, thresholds, sink(0))
+    watcher.observed(obs, 0, rig.clock.now())
     box = _box_xy(rig, obs)
     result = EpisodeResult(
         seed=seed, success=False, shortest_offset=np.nan, final_offset=np.nan, steps=0, reason="",
@@ -144,6 +157,7 @@ def run_episode(
                 reason = HUMAN_KEPT_ACTING
                 break
             obs = observe(rig, settings, thresholds)  # the human may have moved things
+            watcher.observed(obs, result.steps, rig.clock.now())
             if obs.box_world is None:
                 reason = OBJECT_OUT_OF_VIEW
                 break
@@ -152,6 +166,7 @@ def run_episode(
             reason = SETTLED  # the protocol's stop, for a policy without its own rule (the baselines)
             break
         action = policy.decide(obs)
+        watcher.decided(obs, action, policy, result.steps + 1)
         if action is None:
             reason = SETTLED if inside and settings.protocol == "settle" else NO_ACTION
             if (decision := policy.explain()) is not None:  # why there was none (DeRi-IGP: all predicted worse)
@@ -172,6 +187,8 @@ def run_episode(
                    **({"decision": decision} if (decision := policy.explain()) is not None else {})})
         if on_step is not None:
             on_step(record)
+        watcher.stepped(record)
+        watcher.observed(obs, result.steps, rig.clock.now())
         if obs.box_world is None:
             if box_may_be_unseen and any(a.view.rope_visible for a in obs.agents):
                 continue  # beyond the camera's depth range; the rope still leads to it
@@ -182,6 +199,8 @@ def run_episode(
         reason = check_termination(perceived, statuses, obs.box_world, target, settings.stop_distance,
                                    settings.patience, settings.increase_tolerance)
     result.reason = reason
+    if turns is not None:
+        turns.finish()
     result.ropes_end = _ropes_world(rig, obs)
     if true_distances:
         result.shortest_offset = min(true_distances)
@@ -190,6 +209,7 @@ def run_episode(
     log.write({"type": "episode", "seed": seed, "success": result.success, "reason": reason,
                "steps": result.steps, "shortest_offset": result.shortest_offset,
                "final_offset": result.final_offset})
+    watcher.episode_ends(result)
     return result
 
 
@@ -204,7 +224,7 @@ def _execute(rig: Rig, action: IGPAction, settings: Settings, obs: Observation, 
     stops = 0
     while True:
         try:
-            with _watched(agent.arm, turns):
+            with _watched(agent.arm, turns, action.agent):
                 grasped = execute_action(agent.arm, agent.gripper, rig.clock, action, settings).grasped
         except MotionAborted:  # the human took over: let go of the rope, stay still, hand the turn back
             aborted = True

@@ -3,6 +3,11 @@
 Camera cues, per monitoring camera: a gloved hand in view, or, while the robot is still, the rope,
 box or indicator masks changing between polls (the robot's own motion moves them too, so that cue is
 ignored while it moves). Any cue, or a pending key press, counts as activity.
+
+Key presses are read by a thread that waits on the terminal (or any readable file: a pipe, a pty)
+with select, so nothing in the episode loop blocks on it; a press is latched until the loop takes
+it. On a terminal the thread reads single keys (cbreak mode) and gives the terminal back, in its
+normal line mode, while an operator's question is asked (`pausing`).
 """
 
 from __future__ import annotations
@@ -13,7 +18,9 @@ import sys
 import termios
 import threading
 import tty
+from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Callable, Iterator, Sequence
 
 import cv2
 import numpy as np
@@ -31,42 +38,79 @@ class ActivityReading:
 
 
 class KeySignal:
-    """Any key pressed in the terminal (or a line written to `stream`) signals human activity."""
+    """Any key pressed in the terminal (or bytes written to `stream`) signals human activity."""
 
     def __init__(self, stream=None):
         self.stream = stream if stream is not None else sys.stdin
         self._pending = threading.Event()
         self._stop = threading.Event()
+        self._lock = threading.Lock()  # held while the thread reads: a pause waits for it to finish
+        self._paused = False
+        self._fd: int | None = None
+        self._saved = None  # the terminal's own mode, while it is in cbreak mode
         self._thread: threading.Thread | None = None
+        self.presses = 0
 
     def start(self) -> "KeySignal":
         if self._thread is None:
+            try:
+                self._fd = self.stream.fileno()
+            except (AttributeError, OSError, ValueError):
+                return self  # nothing to read (stdin replaced by an object without a file): no presses
             self._thread = threading.Thread(target=self._watch, name="key-signal", daemon=True)
             self._thread.start()
         return self
 
+    def _single_keys(self) -> None:
+        if self._saved is None and os.isatty(self._fd):  # a single key, without Enter
+            self._saved = termios.tcgetattr(self._fd)
+            tty.setcbreak(self._fd)
+
+    def _line_mode(self) -> None:
+        if self._saved is not None:
+            termios.tcsetattr(self._fd, termios.TCSADRAIN, self._saved)
+            self._saved = None
+
     def _watch(self) -> None:
         try:
-            fd = self.stream.fileno()
-        except (AttributeError, OSError, ValueError):
-            return
-        saved = None
-        if os.isatty(fd):  # a single key, without Enter: the terminal in cbreak mode while we watch
-            saved = termios.tcgetattr(fd)
-            tty.setcbreak(fd)
-        try:
             while not self._stop.is_set():
-                ready, _, _ = select.select([fd], [], [], 0.1)
-                if ready:
-                    if not os.read(fd, 1024):
-                        return  # end of input
-                    self._pending.set()
+                with self._lock:
+                    if not self._paused:
+                        self._single_keys()
+                        ready, _, _ = select.select([self._fd], [], [], 0.05)
+                        if ready:
+                            if not os.read(self._fd, 1024):
+                                return  # end of input: no more presses can come
+                            self.presses += 1
+                            self._pending.set()
+                if self._paused:
+                    self._stop.wait(0.05)
+        except OSError:
+            return  # the terminal went away
         finally:
-            if saved is not None:
-                termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+            with self._lock:
+                self._line_mode()
+
+    @contextmanager
+    def paused(self) -> Iterator[None]:
+        """The terminal back in line mode, unread by this signal, while someone else reads it."""
+        with self._lock:
+            self._paused = True
+            self._line_mode()
+        try:
+            yield
+        finally:
+            self._paused = False
+
+    def pausing(self, ask: Callable[[str], bool]) -> Callable[[str], bool]:
+        """`ask` (an operator's yes/no question on the terminal) with this signal paused meanwhile."""
+        def asked(question: str) -> bool:
+            with self.paused():
+                return ask(question)
+        return asked
 
     def press(self) -> None:
-        """Signal activity from code (the fake human, tests)."""
+        """Signal activity from code (tests)."""
         self._pending.set()
 
     def take(self) -> bool:
@@ -82,10 +126,15 @@ class KeySignal:
 
 
 class ActivityDetector:
-    def __init__(self, cameras: list[RGBDCamera], thresholds: ColourThresholds, signal: KeySignal | None = None,
-                 hand_pixels: int = 12, motion_pixels: int = 25):
+    """`thresholds`: one ColourThresholds for every camera, or one per camera (each camera's calibrated
+    glove and scene colours)."""
+
+    def __init__(self, cameras: list[RGBDCamera], thresholds: ColourThresholds | Sequence[ColourThresholds],
+                 signal: KeySignal | None = None, hand_pixels: int = 12, motion_pixels: int = 25):
         self.cameras = cameras
-        self.thresholds = thresholds
+        self.thresholds = [thresholds] * len(cameras) if isinstance(thresholds, ColourThresholds) else list(thresholds)
+        if len(self.thresholds) != len(cameras):
+            raise ValueError(f"{len(self.thresholds)} colour thresholds for {len(cameras)} monitoring cameras")
         self.signal = signal
         self.hand_pixels = hand_pixels
         self.motion_pixels = motion_pixels
@@ -95,22 +144,24 @@ class ActivityDetector:
         """Forget the last masks (after the robot moved, its own effect is not the human's)."""
         self._previous = [None] * len(self.cameras)
 
-    def poll(self, robot_moving: bool) -> ActivityReading:
+    def poll(self, robot_moving: bool, look: bool = True) -> ActivityReading:
+        """`look` False: only the key signal (cheap), not the cameras."""
         reasons = []
         if self.signal is not None and self.signal.take():
             reasons.append("key")
-        for i, camera in enumerate(self.cameras):
+        for i, camera in enumerate(self.cameras if look else ()):
+            thresholds = self.thresholds[i]
             frame = camera.read()
             if frame.rgb.shape[1] > MONITOR_WIDTH:
                 scale = MONITOR_WIDTH / frame.rgb.shape[1]
                 frame = type(frame)(cv2.resize(frame.rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA),
                                     frame.depth_m, frame.intrinsics, frame.timestamp)
-            if int(hand_mask(frame, self.thresholds).sum()) >= self.hand_pixels:
+            if int(hand_mask(frame, thresholds).sum()) >= self.hand_pixels:
                 reasons.append(f"hand in camera {i}")
             if robot_moving:
                 self._previous[i] = None
                 continue
-            labels = segment(frame, self.thresholds)
+            labels = segment(frame, thresholds)
             previous = self._previous[i]
             if previous is not None:
                 changed = (labels != previous) & ((labels != OTHER) | (previous != OTHER))

@@ -15,6 +15,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from app.control.episode import run_episode
+from app.control.episode_observer import EpisodeObserver
 from app.core.episode_result import EpisodeResult, StepRecord
 from app.core.errors import UserError
 from app.recording.event_log import EventLog, Unreadable, WriteFailed, read_json_file, write_json
@@ -22,13 +23,11 @@ from app.reporting.metrics import summarise, summarise_episodes
 from app.reporting.episode_plot import plot_episode
 from app.recording.png_writer import PngWriter
 from app.policy.base import Policy
-from app.control.human_activity import ActivityDetector, KeySignal
-from app.perception.segmentation import ColourThresholds
 from app.rig.rig import Rig, RigRequest
 from app.rig.devices import open_episode
 from app.recording.session import MAX_EPISODES, Session
 from app.core.settings import Settings
-from app.control.turn_taking import DEFAULT_TIMEOUT_S, TurnTaking
+from app.control.turn_taking import DEFAULT_TIMEOUT_S, turn_taking_for
 from app.core.provenance import provenance
 
 OUTPUTS = ("summary.json", "events.jsonl", "episode_*.png", "decisions/episode_*.png")
@@ -91,26 +90,15 @@ def describe_step(seed: int, rec: StepRecord) -> str:
             f"{rec.grasp_world[1]:+.2f}) -> pull {path}, {outcome}; box to target {rec.distance:.3f} m")
 
 
-def turn_taking_for(rig: Rig, request: RigRequest, human_timeout: float) -> TurnTaking | None:
-    """Turn-taking when a human partner takes part: watched through the rig's monitoring cameras
-    (its main cameras if it has none) and, on a real rig, any key pressed in the terminal."""
-    if request.human is None:
-        return None
-    cameras = rig.monitors or [agent.camera for agent in rig.agents]
-    signal = None if request.fake else KeySignal().start()
-    if signal is not None:
-        rig.on_close.append(signal.stop)
-    return TurnTaking(rig.clock, ActivityDetector(cameras, ColourThresholds(), signal), timeout=human_timeout)
-
-
 def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds: list[int] | range, out: Path,
                  console: Console, human_timeout: float = DEFAULT_TIMEOUT_S, session: Session | None = None,
-                 method: dict | None = None) -> dict:
+                 method: dict | None = None, observer: EpisodeObserver | None = None) -> dict:
     """Run the episodes into `out`; for a study session (out is its folder) append to its log with
     an fsync per event, keep the frames, and summarise every episode the session has finished.
     summary.json is written after every episode; a write that fails (a full disk) ends the run with
     one line, the arms stopped and the last good summary kept. `method` (what ran: its name, the
-    protocol, its additions) goes into summary.json as it is."""
+    protocol, its additions) goes into summary.json as it is. `observer` (the live view) is told what
+    every episode does as it happens."""
     if not seeds:
         raise UserError("no episodes to run")
     if len(seeds) > MAX_EPISODES:
@@ -156,7 +144,8 @@ def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds:
                                          on_step=lambda rec, seed=seed: show_step(seed, rec),
                                          turns=turn_taking_for(rig, request, human_timeout),
                                          frames=(lambda step, seed=seed: session.frame_sink(seed, step))
-                                         if session is not None else None)
+                                         if session is not None else None,
+                                         observer=observer)
                 results.append(result)
                 summary = write_summary()  # before the episode is announced: what is said is on disk
                 pngs.submit(partial(plot_episode, result, reach, settings.stop_distance, settings.success_distance),

@@ -56,6 +56,7 @@ class Rig:
     truth: WorldTruth | None = None
     on_close: list[Callable[[], None]] = field(default_factory=list)
     monitors: list[RGBDCamera] = field(default_factory=list)  # cameras watching for a human partner
+    monitor_thresholds: list = field(default_factory=list)  # per monitor its ColourThresholds (glove); []: defaults
     # Asks the operator a yes/no question (unlocking a protective stop); True only on an explicit yes.
     confirm: Callable[[str], bool] = never_confirms
 
@@ -140,13 +141,18 @@ class RigRequest:
     robot: str | None = None
     camera: str | None = None  # "d455", or "fake": the simulated camera on a world following the arms
     n_agents: int = 2
-    human: str | None = None  # None: robots only; "sim": the simulated human partner (fake world)
+    # None: robots only; "sim": the simulated human partner (fake world); on UR5e arms how the partner is
+    # noticed: "camera" (the glove in the cameras), "keys" (a key pressed), "camera+keys"
+    human: str | None = None
     human_behaviour: str = "cooperative"
     task: str = "goal-reaching"  # which scenario family the fake world draws (app/evaluation/tasks.py)
     episode_index: int = 0  # the episode's place in its task's series (distant-acquisition: the distance)
     rope_attached: bool = False  # DeRi-Bot: each gripper holds its rope's end from the start
     agents: tuple[AgentSpec, ...] = ()  # hardware: one per arm
     target_xy: tuple[float, float] | None = None  # where the box should go, world frame (real cameras)
+    # A reality-gap shift of the fake world, (name, value) pairs as sim_fakes/shifts.py defines them
+    # (`deri eval --fake --shift`); () for none.
+    shift: tuple[tuple[str, float], ...] = ()
     confirm: Callable[[str], bool] = field(default=never_confirms, compare=False)
 
 
