@@ -1,0 +1,294 @@
+"""A run as a Rerun recording (rerun-sdk): written to an .rrd file, streamed to a viewer, or both.
+
+Plain data in, entity paths out; what the data means (observations, decisions) is the live view's
+(app/control/live_view.py). Entities, all on the timelines that `at` sets:
+  world                              the shared world frame (z up): target, box, box path, chosen pull
+  world/agent_i                      agent i's base frame (Transform3D from T_world_base)
+  world/agent_i/candidates           every candidate pull of the last decision, in the base frame
+  world/agent_i/camera               the camera (T_base_cam, pinhole) with rgb, depth, segmentation
+  agent_i/maps/{d,s,r,v,p}           the policy's five w x w maps; agent_i/maps/grasp: GPN's map
+  human/activity, human/robots_waiting  1 while the human partner acts / the robots wait for their
+                                     turn, 0 after (on the clock timeline)
+  log                                one line per step, decision, human action and episode end
+
+A viewer that cannot start is one line (`notice`), never an error: the file is written all the same.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from app.core.errors import UserError
+
+VIEWER_PORT = 9876  # rerun's default: a viewer the user started (`rerun`) listens here
+# Segmentation classes (app/perception/segmentation.py: 0 other, 1 rope, 2 box, 3 indicator)
+LABEL_CLASSES = ((0, "other", (40, 40, 40)), (1, "rope", (255, 140, 0)), (2, "box", (30, 144, 255)),
+                 (3, "indicator", (220, 20, 60)))
+REACH_CLASSES = ((0, "not graspable", (0, 0, 0)), (1, "graspable rope", (0, 230, 118)))
+CHOSEN_COLOUR = (255, 0, 0)
+RUNNING_COLOUR, SET_ASIDE_COLOUR = (255, 215, 0), (128, 128, 128)
+
+
+def _rerun():
+    import rerun as rr  # imported when a run asks for a view: it brings pyarrow, about 1 s
+
+    return rr
+
+
+def _listening(port: int) -> bool:
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.3):
+            return True
+    except OSError:
+        return False
+
+
+def _has_display() -> bool:
+    if sys.platform != "linux":
+        return True  # macOS and Windows always have a desktop to open a window on
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _viewer_executable() -> str:
+    """The `rerun` viewer that ships in the rerun-sdk wheel, next to this interpreter (a venv's bin/
+    is not always on PATH, where rerun's spawn looks)."""
+    beside = Path(sys.executable).with_name("rerun")
+    return str(beside) if beside.exists() else "rerun"
+
+
+class RerunRecording:
+    """One recording stream with its sinks: `rrd` (a file, written as the run goes) and, with `view`,
+    a viewer: one already listening on VIEWER_PORT, else one spawned where there is a display."""
+
+    def __init__(self, rrd: Path | None, view: bool, name: str = "deri"):
+        rr = _rerun()
+        self.rr = rr
+        self.rrd = rrd
+        self.notice: str | None = None  # the one line to show when --view could not get a viewer
+        self.stream = rr.RecordingStream(name)
+        sinks = []
+        if rrd is not None:
+            try:
+                rrd.parent.mkdir(parents=True, exist_ok=True)
+                with open(rrd, "wb"):  # fail here, in one line, rather than in rerun's writer thread
+                    pass
+            except OSError as exc:
+                raise UserError(f"--rrd {rrd}: cannot write there ({exc.strerror or exc})") from None
+            sinks.append(rr.FileSink(str(rrd)))
+        if view:
+            url = self._viewer_url()
+            if url is not None:
+                sinks.append(rr.GrpcSink(url))
+        if sinks:
+            self.stream.set_sinks(*sinks)
+        self.stream.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self._annotations()
+
+    def _viewer_url(self) -> str | None:
+        url = f"rerun+http://127.0.0.1:{VIEWER_PORT}/proxy"
+        kept = f"; the view is saved to {self.rrd}" if self.rrd is not None else "; add --rrd FILE to keep it"
+        if _listening(VIEWER_PORT):
+            return url
+        if not _has_display():
+            self.notice = (f"--view: no viewer can start here (no display, and none listening on "
+                           f"127.0.0.1:{VIEWER_PORT}){kept}")
+            return None
+        try:  # blocks until the viewer listens, or gives up after a few seconds
+            self.rr.spawn(port=VIEWER_PORT, connect=False, executable_path=_viewer_executable(),
+                          hide_welcome_screen=True, recording=self.stream)
+        except Exception as exc:  # rerun raises RuntimeError for a missing executable, OSError for a failed start
+            self.notice = f"--view: the Rerun viewer did not start ({str(exc).splitlines()[0]}){kept}"
+            return None
+        if not _listening(VIEWER_PORT):  # it started and died (a display it cannot open)
+            self.notice = f"--view: the Rerun viewer exited at start (is the display usable?){kept}"
+            return None
+        return url
+
+    def _annotations(self) -> None:
+        """The segmentation's classes for every entity (the camera's labels and the maps' s); r has its own."""
+        labels = self.rr.AnnotationContext([(i, name, colour) for i, name, colour in LABEL_CLASSES])
+        self.stream.log("/", labels, static=True)
+
+    # -- time ---------------------------------------------------------------------------------------
+
+    def at(self, step: int, episode: int, episode_step: int, clock_s: float) -> None:
+        """The time of what is logged next: `step` counts over the whole run (one per observation the
+        policy decides from), so that every episode has its own stretch of the shared timeline."""
+        self.stream.set_time("step", sequence=step)
+        self.stream.set_time("episode", sequence=episode)
+        self.stream.set_time("episode_step", sequence=episode_step)
+        self.stream.set_time("clock", duration=float(clock_s))
+
+    # -- what an agent sees -------------------------------------------------------------------------
+
+    def agent_frame(self, agent: int, T_world_base: np.ndarray, T_base_cam: np.ndarray) -> None:
+        """Where agent `agent`'s base and camera are (fixed on a calibrated rig; logged per episode, as the
+        fake world places its agents per episode)."""
+        rr = self.rr
+        base = f"world/agent_{agent}"
+        self.stream.log(base, rr.Transform3D(translation=T_world_base[:3, 3], mat3x3=T_world_base[:3, :3]))
+        self.stream.log(f"{base}/camera", rr.Transform3D(translation=T_base_cam[:3, 3], mat3x3=T_base_cam[:3, :3]))
+
+    def camera(self, agent: int, rgb: np.ndarray, depth_m: np.ndarray, labels: np.ndarray | None,
+               K: np.ndarray) -> None:
+        """One frame of agent `agent`'s camera (OpenCV axes: x right, y down, z forward) and its labels."""
+        rr = self.rr
+        path = f"world/agent_{agent}/camera"
+        self.stream.log(path, rr.Pinhole(image_from_camera=K, resolution=[rgb.shape[1], rgb.shape[0]],
+                                         camera_xyz=rr.ViewCoordinates.RDF))
+        self.stream.log(f"{path}/rgb", rr.Image(rgb, color_model="RGB").compress(jpeg_quality=85))
+        depth_mm = np.clip(np.round(np.nan_to_num(depth_m) * 1000.0), 0, 65535).astype(np.uint16)
+        self.stream.log(f"{path}/depth", rr.DepthImage(depth_mm, meter=1000.0))
+        if labels is not None:
+            self.stream.log(f"{path}/segmentation", rr.SegmentationImage(np.asarray(labels, dtype=np.uint8),
+                                                                         opacity=0.5))
+
+    def maps(self, agent: int, d: np.ndarray, s: np.ndarray, r: np.ndarray, v: np.ndarray, p: np.ndarray,
+             grasp_probabilities: np.ndarray | None = None, grasp_pixel: np.ndarray | None = None) -> None:
+        """The five maps the policy built for agent `agent` (app/perception/maps.py), GPN's grasp map and
+        the grasp pixel (row, col)."""
+        rr = self.rr
+        path = f"agent_{agent}/maps"
+        self.stream.log(f"{path}/d", rr.DepthImage(np.asarray(d, dtype=np.float32), meter=1.0))
+        self.stream.log(f"{path}/s", rr.SegmentationImage(np.asarray(s, dtype=np.uint8)))
+        self.stream.log(f"{path}/r", rr.SegmentationImage(np.asarray(r, dtype=np.uint8)))
+        self.stream.log(f"{path}/r", rr.AnnotationContext(list(REACH_CLASSES)))
+        self.stream.log(f"{path}/v", rr.Tensor(np.asarray(v, dtype=np.float32), dim_names=["row", "col"]))
+        self.stream.log(f"{path}/p", rr.Image(_unit(p)))
+        if grasp_probabilities is not None:
+            self.stream.log(f"{path}/grasp", rr.Image(_unit(grasp_probabilities)))
+        if grasp_pixel is not None:
+            self.stream.log(f"{path}/grasp/chosen", rr.Points2D([_xy(grasp_pixel)], colors=[CHOSEN_COLOUR],
+                                                                 radii=[1.0]))
+
+    def srpm_marks(self, agent: int, pulls_rc: np.ndarray, predicted_rc: np.ndarray, running: np.ndarray,
+                   chosen: int | None, box_rc: np.ndarray, goal_rc: np.ndarray) -> None:
+        """Over agent `agent`'s p (the S-RPM window): every candidate's pull point and predicted box
+        position (row, col), the chosen one in red, the box and the subgoal."""
+        rr = self.rr
+        path = f"agent_{agent}/maps/p"
+        colours = _candidate_colours(running, chosen)
+        self.stream.log(f"{path}/pulls", rr.Points2D(_xy(pulls_rc), colors=colours, radii=0.6))
+        self.stream.log(f"{path}/predicted", rr.Points2D(_xy(predicted_rc), colors=colours, radii=0.8))
+        self.stream.log(f"{path}/box_and_goal", rr.Points2D([_xy(box_rc), _xy(goal_rc)], labels=["box", "subgoal"],
+                                                            colors=[(0, 255, 0), (255, 255, 255)], radii=1.0))
+
+    # -- what was weighed and chosen ---------------------------------------------------------------
+
+    def candidates(self, agent: int, starts_base: np.ndarray, pulls_base: np.ndarray, scores: np.ndarray,
+                   running: np.ndarray, chosen: int | None) -> None:
+        """Every candidate pull of agent `agent` (start to pull point, in its base frame), coloured: red the
+        chosen one, yellow those in the running, grey those set aside; labelled with the predicted
+        box-target distance."""
+        rr = self.rr
+        strips = [np.stack([a, b]) for a, b in zip(np.asarray(starts_base, float), np.asarray(pulls_base, float))]
+        labels = [f"{s:.2f} m" if np.isfinite(s) else "set aside" for s in np.asarray(scores, float)]
+        self.stream.log(f"world/agent_{agent}/candidates",
+                        rr.LineStrips3D(strips, colors=_candidate_colours(running, chosen), labels=labels,
+                                        radii=0.003))
+
+    def no_candidates(self, agent: int) -> None:
+        self.stream.log(f"world/agent_{agent}/candidates", self.rr.Clear(recursive=False))
+
+    def predicted_outcomes(self, predicted_world: np.ndarray, running: np.ndarray, chosen: int | None) -> None:
+        """Where DPN predicts the box after each candidate (world frame, on the ground)."""
+        points = _on_ground(predicted_world)
+        self.stream.log("world/predicted_box", self.rr.Points3D(points, colors=_candidate_colours(running, chosen),
+                                                                radii=0.012))
+
+    def chosen_pull(self, agent: int, path_world: np.ndarray, label: str) -> None:
+        """The pull about to be executed: grasp (or held end), then every waypoint, world frame."""
+        self.stream.log("world/chosen_pull", self.rr.LineStrips3D([np.asarray(path_world, float)],
+                                                                  colors=[CHOSEN_COLOUR], radii=0.008,
+                                                                  labels=[label]))
+
+    # -- the scene seen from above -----------------------------------------------------------------
+
+    def scene(self, target_world: np.ndarray, box_path_world: list) -> None:
+        """The target, the box where it is and the path it took this episode (top-down, z = 0)."""
+        rr = self.rr
+        path = np.array([p for p in box_path_world if np.all(np.isfinite(p))], dtype=float).reshape(-1, 2)
+        self.stream.log("world/target", rr.Points3D(_on_ground(target_world), colors=[(0, 255, 0)], radii=0.03,
+                                                    labels=["target"]))
+        if len(path):
+            self.stream.log("world/box", rr.Points3D(_on_ground(path[-1]), colors=[(30, 144, 255)], radii=0.03,
+                                                     labels=["box"]))
+            self.stream.log("world/box_path", rr.LineStrips3D([_on_ground(path)], colors=[(30, 144, 255)],
+                                                              radii=0.006))
+
+    def clear_episode(self) -> None:
+        """What belongs to one episode only (its chosen pull, candidates, predictions) off the view."""
+        for path in ("world/chosen_pull", "world/predicted_box", "world/box_path"):
+            self.stream.log(path, self.rr.Clear(recursive=False))
+
+    # -- the human partner and the log ---------------------------------------------------------------
+
+    def human_activity(self, start_s: float, end_s: float, reasons: list[str]) -> None:
+        """One stretch of the human partner's activity on the clock timeline: 1 from start, 0 at its end."""
+        rr = self.rr
+        self.stream.set_time("clock", duration=float(start_s))
+        self.stream.log("human/activity", rr.Scalars([1.0]))
+        self.stream.log("log", rr.TextLog(f"human acts ({', '.join(reasons) or 'seen'}) "
+                                          f"{start_s:.1f}-{end_s:.1f} s", level="INFO"))
+        self.stream.set_time("clock", duration=float(end_s))
+        self.stream.log("human/activity", rr.Scalars([0.0]))
+
+    def robots_waiting(self, start_s: float, end_s: float, gave_up: bool) -> None:
+        """A wait for the robots' turn on the clock timeline: 1 while waiting, 0 when it ends."""
+        rr = self.rr
+        self.stream.set_time("clock", duration=float(start_s))
+        self.stream.log("human/robots_waiting", rr.Scalars([1.0]))
+        self.stream.set_time("clock", duration=float(end_s))
+        self.stream.log("human/robots_waiting", rr.Scalars([0.0]))
+        self.stream.log("log", rr.TextLog(f"robots waited {end_s - start_s:.1f} s for their turn"
+                                          + (", then gave up: the human kept acting" if gave_up else ""),
+                                          level="WARN" if gave_up else "INFO"))
+
+    def note(self, text: str, level: str = "INFO") -> None:
+        self.stream.log("log", self.rr.TextLog(text, level=level))
+
+    # -- the end -------------------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Flush everything to the sinks and finish the file (its footer)."""
+        try:
+            self.stream.flush(timeout_sec=10.0)
+        finally:
+            self.stream.disconnect()
+
+    def __enter__(self) -> "RerunRecording":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _unit(image: np.ndarray) -> np.ndarray:
+    """A float map scaled into [0, 1] for display (its largest value 1)."""
+    a = np.nan_to_num(np.asarray(image, dtype=np.float32))
+    top = float(a.max()) if a.size else 0.0
+    return a / top if top > 0 else a
+
+
+def _xy(rc) -> np.ndarray:
+    """(row, col) pixels as rerun's (x, y)."""
+    rc = np.asarray(rc, dtype=float)
+    return rc[..., ::-1]
+
+
+def _on_ground(xy) -> np.ndarray:
+    xy = np.atleast_2d(np.asarray(xy, dtype=float))[:, :2]
+    return np.column_stack([xy, np.zeros(len(xy))])
+
+
+def _candidate_colours(running: np.ndarray, chosen: int | None) -> np.ndarray:
+    running = np.asarray(running, dtype=bool)
+    colours = np.where(running[:, None], np.array(RUNNING_COLOUR), np.array(SET_ASIDE_COLOUR)).astype(np.uint8)
+    if chosen is not None:
+        colours[chosen] = CHOSEN_COLOUR
+    return colours.reshape(-1, 3)
