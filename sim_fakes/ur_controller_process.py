@@ -18,11 +18,11 @@ START_TIMEOUT_S = 20.0
 CALL_TIMEOUT_S = 5.0
 
 
-def _child(conn, host: str, robotiq: bool, unlock_delay_s: float) -> None:
-    from sim_fakes.ur_controller import URControllerEmulator
+def _child(conn, host: str, robotiq: bool, unlock_delay_s: float, q0=None) -> None:
+    from sim_fakes.ur_controller import START_Q, URControllerEmulator
 
     try:
-        options = dict(robotiq=robotiq, unlock_delay_s=unlock_delay_s)
+        options = dict(robotiq=robotiq, unlock_delay_s=unlock_delay_s, q0=START_Q if q0 is None else q0)
         if host is None:
             emu = URControllerEmulator.on_free_address(**options)
         else:
@@ -66,6 +66,7 @@ def _state(emu) -> dict:
             "payload_kg": emu.payload_kg,
             "moving": emu.motion is not None,
             "last_move": emu.last_move,
+            "motions": [dict(m) for m in emu.motions],
             "runtime_state": emu.runtime_state,
             "safety_mode": emu.safety_mode,
             "robot_mode": emu.robot_mode,
@@ -85,10 +86,11 @@ def _state(emu) -> dict:
 class EmulatorProcess:
     """`with EmulatorProcess() as robot: connect to robot.host ...`; robot.protective_stop(), robot.state()."""
 
-    def __init__(self, host: str | None = None, robotiq: bool = False, unlock_delay_s: float = 5.0):
-        """host None: a random free loopback address, read back from .host once started."""
+    def __init__(self, host: str | None = None, robotiq: bool = False, unlock_delay_s: float = 5.0, q0=None):
+        """host None: a random free loopback address, read back from .host once started. q0: the joints
+        (rad) the emulated arm starts at; None: the emulator's START_Q."""
         self.host = host
-        self._args = (host, robotiq, unlock_delay_s)
+        self._args = (host, robotiq, unlock_delay_s, None if q0 is None else [float(v) for v in q0])
         self._proc = None
         self._conn = None
 

@@ -17,6 +17,18 @@ MAX_TCP_SPEED = 1.0  # m/s, the datasheet's tool speed limit
 # figure: URScript's movel default, a = 1.2 m/s^2 (URScript manual, "movel(pose, a=1.2, v=0.25, ...)"), which
 # PolyScope's Move node uses too. A run's max_acceleration (default 1.0) may not exceed it.
 MAX_TCP_ACCELERATION = 1.2
+# rad/s and rad/s^2 of the leading joint in a joint move. The datasheet's joint speed is 180 deg/s for every
+# UR5e joint; the acceleration ceiling is URScript's movej default (URScript manual, "movej(q, a=1.4, v=1.05)").
+MAX_JOINT_SPEED = np.pi
+MAX_JOINT_ACCELERATION = 1.4
+
+# Where a UR5e rests out of the box: UR's home pose (PolyScope's "Home"), the tool on its side, outside the
+# default workspace box. A run or `deri hw check --move` must start from it too.
+UR_HOME_Q_DEG = (0.0, -90.0, 90.0, -90.0, -90.0, 0.0)
+# The ready pose every run on the rig first reaches by a joint move: elbow up, the tool pointing at the floor,
+# the 0.17 m gripper TCP at the retreat point (0, 0.5, 0.4) m (Settings.retreat_xyz), out of the camera's
+# view. A rig config sets its own per arm (ready_joints_deg).
+READY_Q_DEG = (-105.5, -90.2, 78.1, -77.9, -90.0, -15.5)
 
 # The tool pointing at the floor: TCP x along base x, y and z flipped (z down).
 TOOL_DOWN = np.diag([1.0, -1.0, -1.0])

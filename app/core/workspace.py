@@ -74,6 +74,14 @@ class Workspace:
                                           f"{reach:g} m and the minimum radius of {min_radius:g} m leave no point "
                                           "to move to: the workspace is empty")
 
+    @classmethod
+    def whole_reach(cls) -> "Workspace":
+        """Everywhere the UR5e reaches above its floor, over its own base included: for a short test
+        motion from wherever the arm stands (`deri hw check --move`, UR's home pose among them), never
+        for a run."""
+        s = np.array(UR5E_SHOULDER)
+        return cls(box_min=(s[0] - REACH_M, s[1] - REACH_M, 0.0), box_max=tuple(s + REACH_M), min_radius=0.0)
+
     def widening(self, outer: "Workspace") -> tuple[str, str] | None:
         """The first field in which this workspace reaches outside `outer`, and how, or None when it lies
         inside `outer` field by field (its box inside outer's box, its reach sphere inside outer's, its

@@ -163,12 +163,13 @@ def _deri(*args, timeout=60):
                           capture_output=True, text=True, timeout=timeout)
 
 
-def test_hw_check_reads_and_moves_the_emulated_arm(robot):
-    done = _deri("hw", "check", "--robot", "ur5e", "--host", robot.host, "--move", "--yes")
-    assert done.returncode == 0, done.stderr
-    for expected in ("RUNNING", "NORMAL", "joints (deg)", "max tracking error (mm)"):
-        assert expected in done.stdout
-    assert not robot.state()["moving"]
+def test_hw_check_reads_and_moves_the_emulated_arm():
+    with EmulatorProcess(robotiq=True) as robot:
+        done = _deri("hw", "check", "--robot", "ur5e", "--host", robot.host, "--move", "--yes")
+        assert done.returncode == 0, done.stderr
+        for expected in ("RUNNING", "NORMAL", "joints (deg)", "max tracking error (mm)", "gripper ok"):
+            assert expected in done.stdout
+        assert not robot.state()["moving"]
 
 
 def test_hw_check_losing_the_link_mid_move_is_one_line_without_the_clients_chatter(robot):

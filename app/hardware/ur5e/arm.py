@@ -56,6 +56,7 @@ class UR5eConfig:
     # a word (kill -9, a crash, a pulled cable). Kicked at KICK_HZ from a background thread; 0: off.
     script_watchdog_hz: float = 2.0  # within 0.5 s; a tighter one stopped healthy runs on a loaded 2-core machine
     stop_deceleration: float = 2.0  # m/s^2 for stopL
+    stop_joint_deceleration: float = 2.0  # rad/s^2 for stopJ, after a joint move
     goal_tolerance_m: float = 0.002  # a move ending further than this from its goal is an error
     protective_unlock_s: float = 5.0  # a controller refuses to unlock sooner (docs/hardware.md, Dashboard)
 
@@ -205,6 +206,7 @@ class UR5eArm(Arm):
         self._control_lock = threading.Lock()
         self._last_stamp, self._last_change = -1.0, time.monotonic()
         self.protective_stop_at: float | None = None
+        self._joint_move = False  # a moveJ is under way (stop() then sends stopJ)
         # Called at every poll of a move with (T_base_tcp, q): tracking-error checks record the path;
         # a simulated world can follow the arm (see the report on `deri run --robot ur5e --camera fake`).
         self.on_poll: Callable[[np.ndarray, np.ndarray], None] | None = None
@@ -368,6 +370,32 @@ class UR5eArm(Arm):
             self.stop()  # every way out of a move stops the arm: faults, Ctrl-C, aborts
             raise
 
+    def move_joints(self, q_goal, speed: float) -> None:
+        """Move every joint at once to q_goal (rad; UR's moveJ), the leading joint at `speed` rad/s at
+        most; blocks until done. The motion guard admits the move first (where the tool ends, the path's
+        reach, the speed caps): this is how a run reaches its ready pose from wherever the arm rests."""
+        q_goal = np.asarray(q_goal, dtype=float)
+        motion = self.guard.admit_joint_move(self.joint_positions(), q_goal, speed,
+                                             lambda q: ur5e.forward(q, self.T_flange_tcp))
+        self._check_modes("starting a joint move")
+        goal = matrix_to_pose(motion.T_end)
+        should_abort = getattr(self, "_should_abort", lambda: False)
+        if should_abort():
+            raise self._aborted()
+        self._joint_move = True  # stopped with stopJ: a joint move brakes in joint space
+        try:
+            if not self._send("moveJ", lambda: self._control_call(
+                    lambda: self._control.moveJ([float(v) for v in q_goal], motion.speed, motion.acceleration,
+                                                True))):
+                raise self.fault() or ArmFault(f"the UR5e at {self.host} refused moveJ to "
+                                               f"{np.round(np.degrees(q_goal), 1).tolist()} deg")
+            self._follow(goal, should_abort)
+        except BaseException:
+            self.stop()  # as for every move: faults, Ctrl-C and aborts stop the arm
+            raise
+        finally:
+            self._joint_move = False
+
     def _follow(self, goal: list[float], should_abort: Callable[[], bool]) -> None:
         steady, stamp = 0, None
         while steady < 3:  # three quiet polls in a row after the operation ended, each on new data
@@ -402,7 +430,10 @@ class UR5eArm(Arm):
             return
         try:
             if not self._connection_lost() and self._receive.getRuntimeState() == RUNTIME_PLAYING:
-                self._control_call(lambda: self._control.stopL(self.config.stop_deceleration), wait_s=1.0)
+                if self._joint_move:
+                    self._control_call(lambda: self._control.stopJ(self.config.stop_joint_deceleration), wait_s=1.0)
+                else:
+                    self._control_call(lambda: self._control.stopL(self.config.stop_deceleration), wait_s=1.0)
         except RuntimeError as exc:
             log.warning("stopL on %s failed: %s", self.host, exc)
 
