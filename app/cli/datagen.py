@@ -7,6 +7,7 @@ from typing import Optional
 
 import typer
 
+from app.cli.cluster_option import cluster_option, cluster_or_none
 from app.core.errors import UserError
 
 from app.cli.common import console
@@ -32,6 +33,7 @@ def datagen(
     keep_other_rope: bool = typer.Option(
         False, "--keep-other-rope",
         help="Keep the second rope in s (by default it is cut out, as the policy does for its nets)."),
+    cluster: Optional[str] = cluster_option(),
 ) -> None:
     """Generate (or continue, or extend) a dataset; rerun the same command to resume."""
     if ctx.invoked_subcommand is not None:
@@ -44,7 +46,8 @@ def datagen(
 
     config = GenerationConfig(seed=seed, shard_size=shard_size, actions_per_scene=actions_per_scene,
                               second_rope_scenes=second_rope_scenes, keep_other_rope=keep_other_rope)
-    report = generate(out, instances, config, workers, shard, num_shards, console)
+    with cluster_or_none(cluster, workers) as on:
+        report = generate(out, instances, config, workers, shard, num_shards, console, on)
     moved = displacements(out, report.manifest)
     console.print(summary_table(report.manifest, moved, f"dataset {out}", report.rate, report.wall_seconds))
     plot_overview(out, report.manifest, moved, out / "overview.png")

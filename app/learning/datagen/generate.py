@@ -12,6 +12,7 @@ from __future__ import annotations
 import multiprocessing
 import queue
 import time
+from collections import Counter
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -99,7 +100,9 @@ def _make_shard(config: GenerationConfig, index: int, instances: int, out: Path)
 
 
 def generate(out: Path, instances: int, config: GenerationConfig, workers: int = 1, shard: int = 0,
-             num_shards: int = 1, console: Console | None = None) -> RunReport:
+             num_shards: int = 1, console: Console | None = None, cluster=None) -> RunReport:
+    """Make the shards this run owns, in `workers` processes or as tasks of a connected `cluster`
+    (app/core/cluster.py, app/learning/datagen/on_cluster.py)."""
     console = console or Console()
     if instances < 1:
         raise UserError(f"--instances must be at least 1, not {instances}")
@@ -125,7 +128,9 @@ def generate(out: Path, instances: int, config: GenerationConfig, workers: int =
     owned = f"shard {shard} of every {num_shards}, " if num_shards > 1 else ""
     console.print(f"[bold]deri datagen[/] {out}: {instances} instances in shards of {config.shard_size} "
                   f"({owned}{done} shard(s) already done, {len(todo)} to make: {total} instances), seed {config.seed}, "
-                  f"{workers} worker(s), config {config.hash()}")
+                  f"{cluster.header() if cluster else f'{workers} worker(s)'}, config {config.hash()}")
+    if cluster is not None:
+        _note_cluster(manifest, cluster)
     start, made = time.perf_counter(), []
 
     def record(result: dict) -> None:
@@ -144,7 +149,17 @@ def generate(out: Path, instances: int, config: GenerationConfig, workers: int =
     with Progress(*columns, console=console, speed_estimate_period=120.0) as progress:
         task = progress.add_task("instances", total=total)
         try:
-            if workers == 1 or len(todo) <= 1:
+            if cluster is not None:
+                from app.learning.datagen.on_cluster import make_shards_on
+
+                def record_from(result: dict, node: str) -> None:
+                    manifest["cluster"]["shard_nodes"][str(result["entry"]["index"])] = node
+                    _note_cluster(manifest, cluster)
+                    record(result)
+                    progress.advance(task, result["entry"]["instances"])
+
+                make_shards_on(cluster, config, out, todo, record_from)
+            elif workers == 1 or len(todo) <= 1:
                 from app.learning.datagen.worker import generate_shard
 
                 for index, n in todo:
@@ -157,6 +172,16 @@ def generate(out: Path, instances: int, config: GenerationConfig, workers: int =
                           "run the same command again to continue")
             raise
     return RunReport(total, len(todo), done, time.perf_counter() - start, manifest)
+
+
+def _note_cluster(manifest: dict, cluster) -> None:
+    """Where the shards were made: the cluster, its workers' versions (while no other run added shards)
+    and the shards per node, in the manifest's metadata."""
+    noted = manifest.setdefault("cluster", {"shard_nodes": {}})
+    if not manifest["shards"]:
+        manifest["provenance"] = cluster.provenance()
+    noted.update({k: v for k, v in cluster.metadata().items() if k != "tasks_per_node"})
+    noted["shards_per_node"] = dict(sorted(Counter(noted["shard_nodes"].values()).items()))
 
 
 def _run_pool(config: GenerationConfig, out: Path, todo: list[tuple[int, int]], workers: int, record,

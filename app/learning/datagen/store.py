@@ -8,6 +8,7 @@ lists is complete, and a rerun continues from there.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -61,6 +62,16 @@ def write_shard(folder: Path, index: int, arrays: dict[str, np.ndarray]) -> tupl
 
     _atomic_write(path, write)
     return name, file_sha256(path)
+
+
+def write_shard_file(folder: Path, entry: dict, data: bytes) -> None:
+    """Write a shard made elsewhere (a cluster's worker) as its manifest entry names it, after checking
+    its bytes against the entry's sha256."""
+    if hashlib.sha256(data).hexdigest() != entry["sha256"]:
+        raise UserError(f"shard {entry['index']}: the bytes that arrived do not match the worker's sha256")
+    path = folder / entry["file"]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_write(path, lambda f: f.write(data))
 
 
 def read_shard_arrays(path: Path, keys: tuple[str, ...] = SHARD_KEYS) -> dict[str, np.ndarray]:
