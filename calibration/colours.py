@@ -1,5 +1,6 @@
 """HSV thresholds fitted from difference masks: the empty floor, then rope, box and indicator
-placed one at a time, each frame compared with the one before it.
+placed one at a time, each frame compared with the one before it; the glove step, the empty floor
+and then a gloved hand held in view (the human partner's cue, app/control/human_activity.py).
 
 The new item's pixels are those that changed. Their hues are taken around their circular mean
 (red wraps past 0/179), the range is that of the core (pixels near the median hue) widened by a
@@ -23,6 +24,9 @@ CORE_HUE = 12  # hue units either side of the median that count as the item's ow
 HUE_MARGIN = 5
 LOW_SHARE = 0.6  # floors at this share of the core's darkest and palest few percent (shaded sides)
 ITEMS = ("rope", "object", "indicator")
+# Of a scene without a glove, the share of pixels the glove's range may take: a quarter of what counts
+# as a hand in view (12 of a 212 x 120 view, app/control/human_activity.py), so the scene alone never is.
+GLOVE_FALSE_SHARE = 0.25 * 12 / (212 * 120)
 
 
 @dataclass(frozen=True)
@@ -70,7 +74,7 @@ def fit_range(after_rgb: np.ndarray, mask: np.ndarray, background_rgb: np.ndarra
 def fit_thresholds(empty: np.ndarray, with_rope: np.ndarray, with_box: np.ndarray, with_indicator: np.ndarray,
                    hand: HSVRange = ColourThresholds().hand) -> tuple[ColourThresholds, dict[str, np.ndarray]]:
     """Thresholds for rope, box and indicator from four frames (RGB), and the masks they came from.
-    The glove range is not fitted (no glove is placed): it is kept as given."""
+    The glove range is not fitted here (no glove is placed): it is kept as given (fit_glove)."""
     frames = [empty, with_rope, with_box, with_indicator]
     masks, ranges = {}, {}
     for name, before, after in zip(ITEMS, frames[:-1], frames[1:]):
@@ -80,9 +84,24 @@ def fit_thresholds(empty: np.ndarray, with_rope: np.ndarray, with_box: np.ndarra
                             hand=hand), masks
 
 
+def fit_glove(empty: np.ndarray, with_glove: np.ndarray, scene: np.ndarray) -> tuple[HSVRange, np.ndarray, int]:
+    """The glove's range from the empty floor and the floor with a gloved hand held in view, as the
+    other colours are fitted; and how many pixels of `scene` (rope, box and indicator in view, no
+    glove) the range takes for a glove, which must stay below what counts as a hand in view."""
+    mask = difference_mask(empty, with_glove)
+    glove = fit_range(with_glove, mask, empty, "glove")
+    glove = HSVRange(glove.hue, glove.sat_min, glove.val_min)  # the calibration file keeps hue, saturation, value
+    hsv = cv2.cvtColor(scene, cv2.COLOR_RGB2HSV)
+    false_pixels = int(np.count_nonzero(glove.mask(hsv)))
+    if false_pixels > GLOVE_FALSE_SHARE * hsv.shape[0] * hsv.shape[1]:
+        raise UserError(f"glove colour: with no glove in view, {false_pixels} pixels of the scene pass as glove "
+                        "(the rope, box or floor has its colour); a glove of another colour is needed")
+    return glove, mask, false_pixels
+
+
 def overlay(rgb: np.ndarray, masks: dict[str, np.ndarray]) -> np.ndarray:
     """The frame with each mask tinted: rope red, object green, indicator blue."""
-    tints = {"rope": (255, 0, 0), "object": (0, 255, 0), "indicator": (0, 80, 255)}
+    tints = {"rope": (255, 0, 0), "object": (0, 255, 0), "indicator": (0, 80, 255), "glove": (255, 255, 0)}
     out = rgb.astype(np.float32)
     for name, mask in masks.items():
         out[mask] = 0.45 * out[mask] + 0.55 * np.array(tints[name], dtype=np.float32)

@@ -45,8 +45,12 @@ STEP_KEYS = {
     "colours": ("colour_thresholds",),
     "reach": ("workspace",),
     "world": ("T_world_base", "world"),
+    "glove": ("glove",),
 }
-REQUIRED = ("format", "version", "agent", "created", "updated", "robot", *(k for ks in STEP_KEYS.values() for k in ks))
+# Only a run with a human partner watched by camera needs the glove's colour (app/rig/devices.py).
+OPTIONAL_STEPS = ("glove",)
+REQUIRED = ("format", "version", "agent", "created", "updated", "robot",
+            *(k for step, ks in STEP_KEYS.items() if step not in OPTIONAL_STEPS for k in ks))
 
 
 def empty_record(agent: str, robot_host: str | None) -> dict[str, Any]:
@@ -269,5 +273,7 @@ def load_calibration(path: Path) -> tuple[AgentCalibration, dict[str, Any]]:
         "ground_rms_mm": c.ranged(c.get(ground, "rms_mm", "ground.rms_mm"), "ground.rms_mm", "mm", at_least=0.0),
         "world": world,
         "colour_thresholds": thresholds, "workspace": workspace, "reach_margin": margin,
+        "glove": None if data.get("glove") is None else
+        c.hsv(c.get(data["glove"], "range", "glove.range"), "glove.range"),  # None: the glove step has not run
     }
     return AgentCalibration(T_base_cam, T_world_base, plane), extras

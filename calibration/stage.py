@@ -15,13 +15,14 @@ from app.core.errors import UserError
 from app.core.ur5e import tool_down_pose
 
 ITEM_WORDS = {"rope": "the rope", "box": "the box", "indicator": "the position indicator on the box",
-              "floor_board": "the large ChArUco poster, flat on the floor"}
+              "floor_board": "the large ChArUco poster, flat on the floor",
+              "glove": "a hand in the participant's glove, held still about 20 cm above the floor near the box"}
 
 
 class Stage(abc.ABC):
     @abc.abstractmethod
     def arrange(self, visible: frozenset[str], why: str) -> None:
-        """Exactly these of rope, box, indicator, floor_board lie in the cameras' view; the rest are away."""
+        """Exactly these of rope, box, indicator, floor_board, glove lie in the cameras' view; the rest are away."""
 
     @abc.abstractmethod
     def present_gripper_board(self, agent: int, arm) -> np.ndarray:

@@ -27,7 +27,7 @@ from app.hardware.motion_guard import PoseRefused
 from app.perception.segmentation import segment
 from calibration import files
 from calibration.charuco import FLOOR_BOARD, FLOOR_UPSCALE, GRIPPER_BOARD, draw_detection, find_board
-from calibration.colours import fit_thresholds, overlay
+from calibration.colours import fit_glove, fit_thresholds, overlay
 from calibration.devices import CalibrationDevices
 from calibration.ground import fit_ground, plane_tilt_deg
 from calibration.handeye import (MAX_RESIDUAL_DEG, MAX_RESIDUAL_MM, MIN_GOOD_POSES, choose_poses,
@@ -35,7 +35,7 @@ from calibration.handeye import (MAX_RESIDUAL_DEG, MAX_RESIDUAL_MM, MIN_GOOD_POS
 from calibration.reach import check_reach
 from calibration.world_frame import base_in_world
 
-STEPS = ("camera", "handeye", "ground", "colours", "reach", "world")
+STEPS = ("camera", "handeye", "ground", "colours", "glove", "reach", "world")
 WARMUP_FRAMES = 15  # auto exposure settles within half a second at 30 fps
 CALIBRATION_SPEED = 0.1  # m/s between board poses: slow enough to stop by hand
 MAX_REDO = 3
@@ -283,6 +283,35 @@ class Wizard:
                 return [{"colour_thresholds": files.thresholds_to_json(t)} for t in fitted]
             self.io.say(f"redo {attempt} of {MAX_REDO}: the items are taken away and placed again")
         raise UserError(f"colour thresholds: not accepted after {MAX_REDO} tries; nothing saved")
+
+    # ---- 4b. the human partner's glove --------------------------------------------------------
+
+    def step_glove(self) -> list[dict]:
+        """The glove's colour range, fitted as the other colours are: the empty floor, then a gloved
+        hand held in view; checked against the scene with rope, box and indicator (no glove)."""
+        self._clear_views()
+        agents = self.devices.agents
+        for attempt in range(1, MAX_REDO + 1):
+            frames: list[list[Frame]] = [[] for _ in agents]
+            for visible, what in ((frozenset(), "empty floor"), (frozenset({"glove"}), "gloved hand in view"),
+                                  (frozenset({"rope", "box", "indicator"}), "the scene without the glove")):
+                self.devices.stage.arrange(visible, f"glove colour, {what}")
+                for i in range(len(agents)):
+                    frames[i].append(self._fresh_frame(i))
+            fitted, lines = [], []
+            for i, agent in enumerate(agents):
+                glove, mask, false_pixels = fit_glove(*(f.rgb for f in frames[i]))
+                path = self._png(f"{agent.name}_glove.png", overlay(frames[i][1].rgb, {"glove": mask}))
+                fitted.append((glove, int(mask.sum()), false_pixels))
+                lines.append(f"{agent.name}: glove hue {glove.hue[0]}-{glove.hue[1]} sat>={glove.sat_min} "
+                             f"val>={glove.val_min} (mask {int(mask.sum())} px); {false_pixels} px of the scene "
+                             f"without it pass\n  preview: {path}")
+            self.io.panel("glove colour", "\n".join(lines))
+            if self.io.confirm("accept this glove colour?"):
+                return [{"glove": {"range": {"hue": list(g.hue), "sat_min": g.sat_min, "val_min": g.val_min},
+                                   "mask_pixels": n, "scene_pixels_passing": false}} for g, n, false in fitted]
+            self.io.say(f"redo {attempt} of {MAX_REDO}: the glove is taken away and shown again")
+        raise UserError(f"glove colour: not accepted after {MAX_REDO} tries; nothing saved")
 
     # ---- 5. reach and workspace ---------------------------------------------------------------
 

@@ -1,5 +1,6 @@
 """The fake world dressed for calibration: a ChArUco plate on every gripper, a ChArUco poster that
-can be laid on the floor, and the rope, box and indicator shown or hidden one at a time.
+can be laid on the floor, the rope, box and indicator shown or hidden one at a time, and a gloved hand
+(the simulated partner's) that can be held in view.
 
 The board images are drawn by OpenCV at run time into a temporary folder and loaded as MuJoCo
 textures. MuJoCo maps a 2-D texture onto a box's -z face mirrored left to right, so the file holds
@@ -26,7 +27,7 @@ from sim_fakes.arm import FakeArm
 from sim_fakes.camera import FakeRGBDCamera, camera_intrinsics
 from sim_fakes.gripper import FakeGripper
 from sim_fakes.scenario import draw_scenario
-from sim_fakes.world import IMAGE_HEIGHT, IMAGE_WIDTH, TCP_OFFSET, SimWorld, T_base_camera
+from sim_fakes.world import GLOVE_RGBA, IMAGE_HEIGHT, IMAGE_WIDTH, TCP_OFFSET, SimWorld, T_base_camera
 
 TEXTURE_PX_PER_M = 3000  # about 1 texel per 0.3 mm: far finer than the camera resolves
 BOARD_THICKNESS = 0.004
@@ -35,6 +36,7 @@ PLATE_GAP = 0.02  # between the fingertips and the plate's edge
 # On a side bracket: hanging straight below the fingers, the UR5e's upper arm hides it from the mast camera.
 PLATE_SIDE = -0.18
 PARKED = np.array([0.0, 0.0, -2.0])  # below the floor: out of every view
+GLOVE_HELD = (0.3, 0.2)  # m from the box towards the agents, and above the floor: where a hand is shown
 
 
 def T_tcp_plate(spec: BoardSpec = GRIPPER_BOARD) -> np.ndarray:
@@ -81,6 +83,11 @@ class CalibrationScene:
                     name=f"gripper_board{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
                     size=[w / 2, h / 2, BOARD_THICKNESS / 2], pos=plate[:3, 3], quat=_quat(plate[:3, :3]),
                     material="gripper_board", contype=0, conaffinity=0)
+            glove = spec.worldbody.add_body(name="glove", mocap=True, pos=PARKED)  # as sim_fakes/world.py draws it
+            glove.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.045, 0, 0], rgba=GLOVE_RGBA, contype=0,
+                           conaffinity=0)
+            glove.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.035, 0, 0], fromto=[0, 0, 0, 0, 0, 0.6],
+                           rgba=GLOVE_RGBA, contype=0, conaffinity=0)
             fw, fh = FLOOR_BOARD.size_m()
             poster = spec.worldbody.add_body(name="floor_board", mocap=True, pos=PARKED)
             # Upside down, so that its textured -z face looks up at the cameras.
@@ -130,7 +137,18 @@ class CalibrationScene:
                 m.geom_rgba[g] = self._rgba[g] if item in visible else (0.0, 0.0, 0.0, 0.0)  # alpha 0: not drawn
         pose = self._floor_pose if "floor_board" in visible else np.block([[np.eye(3), PARKED[:, None]], [0, 0, 0, 1]])
         self.world.set_mocap("floor_board", pose)
+        self.world.set_mocap("glove", self._glove_pose() if "glove" in visible else
+                             np.block([[np.eye(3), PARKED[:, None]], [0, 0, 0, 1]]))
         mujoco.mj_forward(m, self.world.data)
+
+    def _glove_pose(self) -> np.ndarray:
+        """A hand held still beside the box, on the agents' side of it."""
+        box = np.array(self.world.scenario.box_xy, dtype=float)
+        agents = np.mean([[a.x, a.y] for a in self.world.scenario.agents], axis=0)
+        towards = (agents - box) / max(float(np.linalg.norm(agents - box)), 1e-9)
+        T = np.eye(4)
+        T[:3, 3] = [*(box + GLOVE_HELD[0] * towards), GLOVE_HELD[1]]
+        return T
 
     def _floor_board_pose(self) -> np.ndarray:
         """Where a person would lay the poster: wholly in every camera's view, as near to the

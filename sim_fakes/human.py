@@ -4,7 +4,9 @@ during robot waits and robot motions alike, and the robots only learn of it thro
 
 Behaviours: `cooperative` pulls the rope that moves the box towards the target, with noise, every
 10 s on average; `erratic` grasps any rope and pulls any way, every 5 s on average; `idle` never acts.
-`touching` intervals (hand below TOUCH_HEIGHT or holding a rope) are the truth tests compare with.
+`touching` intervals (hand below TOUCH_HEIGHT or holding a rope) are the truth tests compare with;
+`in_view` intervals (some point of the glove or forearm inside some agent camera's field of view) are
+when a camera could first have seen the partner, a stricter truth for how soon a motion stops.
 """
 
 from __future__ import annotations
@@ -13,7 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim_fakes.world import HUMAN_PARK_HEIGHT, ROPE_LINK_LENGTH, SimWorld
+from sim_fakes.camera import camera_intrinsics
+from sim_fakes.world import HUMAN_PARK_HEIGHT, ROPE_LINK_LENGTH, SimWorld, T_base_camera
 
 BEHAVIOURS = ("cooperative", "idle", "erratic")
 MEAN_GAP_S = {"cooperative": 10.0, "erratic": 5.0}  # a cooperative partner acts about once per robot turn
@@ -24,6 +27,7 @@ GRASP_HEIGHT = 0.012
 LIFT_HEIGHT = 0.15
 TOUCH_HEIGHT = 0.3  # below this the hand is in the scene: the truth of "the human is acting"
 HOLD_TIME = 0.3  # s to close or open the hand
+ARM_POINTS = np.array([0.0, 0.15, 0.3, 0.45, 0.6])  # heights above the hand: the glove and its forearm
 
 
 @dataclass
@@ -40,6 +44,7 @@ class SimulatedHuman:
     seed: int
     target_xy: np.ndarray
     touching: list[list[float]] = field(default_factory=list)  # [start, end] of each action, sim time
+    in_view: list[list[float]] = field(default_factory=list)  # [start, end] in some camera's view, sim time
     actions: int = 0
 
     def __post_init__(self):
@@ -55,6 +60,8 @@ class SimulatedHuman:
         self.pause_until = 0.0
         self.held: int | None = None
         self.next_action = self._gap(self.world.time)
+        self._views = [np.linalg.inv(T_world_base @ T_base_camera()) for T_world_base in self.world.T_world_base]
+        self._K = camera_intrinsics()
         self._set_hand()
         self.world.actors.append(self.update)
 
@@ -78,6 +85,27 @@ class SimulatedHuman:
             self.touching.append([t, np.inf])
         elif was_touching and not now_touching:
             self.touching[-1][1] = t
+        seen, was_seen = self.in_a_view(), bool(self.in_view) and self.in_view[-1][1] == np.inf
+        if seen and not was_seen:
+            self.in_view.append([t, np.inf])
+        elif was_seen and not seen:
+            self.in_view[-1][1] = t
+
+    def in_a_view(self) -> bool:
+        """Some point of the glove or forearm projects into some agent camera's image."""
+        if not self.legs:
+            return False  # parked: above and away from every view
+        points = np.column_stack([np.tile(self.position[:2], (len(ARM_POINTS), 1)), self.position[2] + ARM_POINTS,
+                                  np.ones(len(ARM_POINTS))])
+        K = self._K
+        for T_cam_world in self._views:
+            p = T_cam_world[:3] @ points.T
+            ahead = p[2] > 0.05
+            u = K.fx * p[0, ahead] / p[2, ahead] + K.cx
+            v = K.fy * p[1, ahead] / p[2, ahead] + K.cy
+            if np.any((u >= 0) & (u < K.width) & (v >= 0) & (v < K.height)):
+                return True
+        return False
 
     def _advance(self, t: float) -> None:
         leg = self.legs[0]

@@ -147,6 +147,8 @@ class URControllerEmulator:
         self.motion_async = False
         self.motion_count = 0  # moves started: the async operation id
         self.last_move: dict | None = None  # what the last moveL/moveJ asked for, for tests
+        # Every stretch the arm moved: start, first stop command, end (time.monotonic()), for the audits.
+        self.motions: list[dict] = []
         # Control-script registers (docs/hardware.md, "Handshake per command").
         self.reg_base = 0  # 24 with the client's UPPER_RANGE_REGISTERS flag
         self.in_int = [0] * 64
@@ -305,6 +307,7 @@ class URControllerEmulator:
                 self._tick(dt)
                 self._check_watchdog()
                 self._run_script_step()
+                self._note_motion()
                 self._take_snapshot(time.monotonic() - self._t0)
             if self.gripper is not None:
                 self.gripper.step(dt)
@@ -313,6 +316,15 @@ class URControllerEmulator:
                 time.sleep(delay)
             elif delay < -0.1:  # fell far behind (a stalled machine): do not try to catch up
                 next_t = time.monotonic()
+
+    def _note_motion(self) -> None:
+        moving = self.motion is not None
+        if moving == bool(self.motions and self.motions[-1]["end"] is None):
+            return
+        if moving:
+            self.motions.append({"start": time.monotonic(), "stop_commanded": None, "end": None})
+        else:
+            self.motions[-1]["end"] = time.monotonic()
 
     def _tick(self, dt: float) -> None:
         if self.motion is None:
@@ -397,6 +409,8 @@ class URControllerEmulator:
                 done = self._start_move(cmd)
             elif cmd in (33, 34, 15, 16):  # stopL, stopJ, speedStop, servoStop
                 if self.motion is not None:
+                    if self.motions and self.motions[-1]["stop_commanded"] is None:
+                        self.motions[-1]["stop_commanded"] = time.monotonic()
                     self.motion.stop(max(self._d(0, 1)[0], 0.1))
                     done = cmd in (33, 34) and bool(self._i(1))  # async stop returns at once
                     self.busy_cmd = 0 if done else cmd

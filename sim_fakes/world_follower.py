@@ -5,11 +5,13 @@ For `--robot ur5e --camera fake`: the arm is driven through ur-rtde against the 
 `arm.on_poll = WorldFollower(world, agent)`: at every poll of a move it puts the agent's hand where
 the arm's TCP is and advances physics by the wall time that passed, so ropes held by the hand are
 pulled along at the arm's real speed. WorldGripper lets the world decide the grasps of the real
-Robotiq client; FollowingClock keeps wall time. sim_fakes/rig.py assembles them.
+Robotiq client; FollowingClock keeps wall time; WorldTimeline says which rig time each moment of the
+world's time stands for (the simulated human acts in world time). sim_fakes/rig.py assembles them.
 """
 
 from __future__ import annotations
 
+import bisect
 import time
 
 import mujoco
@@ -24,10 +26,41 @@ from sim_fakes.world import ROPE_RADIUS, SimWorld
 MAX_CATCH_UP_S = 0.1  # after a stall, do not simulate a burst: the hand would jump through the rope
 
 
+class WorldTimeline:
+    """Rig time (FollowingClock's, wall time since `t0`) of each moment of the world's simulated time.
+
+    The world advances in chunks: a follower's poll simulates the wall time that passed since the
+    last one (at most MAX_CATCH_UP_S), a clock's sleep simulates its span at once and then waits it
+    out; between chunks (a grasp, a decision) the world stands still. Each chunk is anchored where it
+    starts, and world time inside it runs at wall speed.
+    """
+
+    def __init__(self):
+        self.t0 = time.monotonic()
+        self._world: list[float] = []  # world time at the start of each chunk
+        self._rig: list[float] = []  # rig time it stands for
+
+    def now(self) -> float:
+        return time.monotonic() - self.t0
+
+    def anchor(self, world_time: float, wall: float) -> None:
+        """A chunk from `world_time` stands for wall time (time.monotonic()) `wall` on."""
+        self._world.append(world_time)
+        self._rig.append(wall - self.t0)
+
+    def rig_time(self, world_time: float) -> float:
+        k = bisect.bisect_right(self._world, world_time) - 1
+        if k < 0:
+            return world_time - (self._world[0] if self._world else 0.0) + (self._rig[0] if self._rig else 0.0)
+        return self._rig[k] + (world_time - self._world[k])
+
+
 class WorldFollower:
-    def __init__(self, world: SimWorld, agent: int, gripper_opening: float = 0.085):
+    def __init__(self, world: SimWorld, agent: int, gripper_opening: float = 0.085,
+                 timeline: WorldTimeline | None = None):
         self.world, self.agent = world, agent
         self.gripper_opening = gripper_opening
+        self.timeline = timeline
         self._hand = f"hand{agent}"
         self._last: float | None = None
         self.q: np.ndarray | None = None  # the arm's joints at the last poll
@@ -38,6 +71,8 @@ class WorldFollower:
         T_world = self.world.T_world_base[self.agent] @ T_base_tcp
         steps = int(elapsed / self.world.model.opt.timestep)
         if steps > 0:
+            if self.timeline is not None:
+                self.timeline.anchor(self.world.time, now - elapsed)
             self.world.step(steps * self.world.model.opt.timestep,
                             on_step=lambda t: self.world.set_mocap(self._hand, T_world))
             self._last = now - (elapsed - steps * self.world.model.opt.timestep)  # keep the remainder
@@ -52,17 +87,19 @@ class FollowingClock(Clock):
     """Wall time, as on the real rig (the arms move in real time); a wait also advances the world,
     so ropes settle while the application waits."""
 
-    def __init__(self, world: SimWorld):
+    def __init__(self, world: SimWorld, timeline: WorldTimeline | None = None):
         self.world = world
-        self._t0 = time.monotonic()
+        self.timeline = timeline or WorldTimeline()
 
     def now(self) -> float:
-        return time.monotonic() - self._t0
+        return self.timeline.now()
 
     def sleep(self, seconds: float) -> None:
         if seconds <= 0:
             return
-        end = time.monotonic() + seconds
+        start = time.monotonic()
+        end = start + seconds
+        self.timeline.anchor(self.world.time, start)
         self.world.step(seconds)
         time.sleep(max(0.0, end - time.monotonic()))
 

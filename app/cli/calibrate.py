@@ -13,7 +13,7 @@ from rich.table import Table
 from app.core.errors import UserError
 
 from app.cli.common import console
-ALL_STEPS = "camera,handeye,ground,colours,reach,world"
+ALL_STEPS = "camera,handeye,ground,colours,glove,reach,world"
 
 
 def calibrate(
@@ -29,7 +29,8 @@ def calibrate(
     steps: str = typer.Option(ALL_STEPS, "--steps", help="Steps to run, comma-separated; the others keep their part."),
     check: Optional[Path] = typer.Option(None, "--check", help="Only validate this calibration file and summarise it."),
 ) -> None:
-    """Calibrate each agent: camera, camera to base, ground plane, colours, reach, shared world frame."""
+    """Calibrate each agent: camera, camera to base, ground plane, colours, the partner's glove, reach, shared
+    world frame."""
     if check is not None:
         check_file(check)
         return
@@ -69,10 +70,10 @@ def calibrate(
 
 
 def _all_parts_present(path: Path) -> bool:
-    from calibration.files import STEP_KEYS, read_record
+    from calibration.files import REQUIRED, read_record
 
     record = read_record(path)
-    return all(record.get(key) is not None for keys in STEP_KEYS.values() for key in keys)
+    return all(record.get(key) is not None for key in REQUIRED)
 
 
 def check_file(path: Path) -> None:
@@ -105,6 +106,9 @@ def summarise(path: Path) -> None:
     table.add_row("base in world", f"({w[0]:.3f}, {w[1]:.3f}, {w[2]:.3f}) m, yaw "
                   f"{np.degrees(np.arctan2(calibration.T_world_base[1, 0], calibration.T_world_base[0, 0])):.1f} deg")
     table.add_row("colours", f"rope hue {t.rope.hue}, object {t.object.hue}, indicator {t.indicator.hue}")
+    glove = extras["glove"]
+    table.add_row("glove", "not calibrated (--human camera needs it: --steps glove)" if glove is None else
+                  f"hue {glove.hue}, sat >= {glove.sat_min}, val >= {glove.val_min}")
     table.add_row("workspace", f"box ({', '.join(f'{v:g}' for v in ws.box_min)}) to ({', '.join(f'{v:g}' for v in ws.box_max)}) m"
                   f", reach {ws.reach:.3f} m, margin {extras['reach_margin']:g} m")
     console.print(table)

@@ -20,25 +20,13 @@ from app.control.human_activity import ActivityDetector, KeySignal
 from app.core.errors import UserError
 from app.hardware.interfaces import Arm, Clock, MotionAborted
 from app.perception.segmentation import ColourThresholds
-from app.rig.rig import Rig, RigRequest
+from app.rig.rig import Rig, RigRequest, reads_keys, watches_cameras
 
 DEFAULT_TIMEOUT_S = 5.0
 POLL_PERIOD_S = 0.5  # between looks while waiting: a hand is in view about 1 s before it reaches the rope
 # Between camera looks while an arm moves: the arm adapters poll the watch far more often (the UR5e
 # every 4 ms), and a D455 delivers a new frame only every 33 ms; key presses are read at every poll.
 WATCH_PERIOD_S = 0.1
-
-# --human: the fake world's simulated partner, or on the rig how a partner is noticed.
-HUMAN_MODES = ("sim", "camera", "keys", "camera+keys")
-
-
-def watches_cameras(mode: str | None) -> bool:
-    return mode in ("sim", "camera", "camera+keys")
-
-
-def reads_keys(mode: str | None) -> bool:
-    return mode in ("keys", "camera+keys")
-
 
 @dataclass
 class TurnRecord:

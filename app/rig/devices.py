@@ -18,7 +18,7 @@ import numpy as np
 
 from app.core.errors import InvalidValue, UserError, one_line
 from app.core.workspace import Workspace
-from app.rig.rig import Agent, AgentSpec, Rig, RigRequest, WallClock, motion_guard, run_all
+from app.rig.rig import Agent, AgentSpec, Rig, RigRequest, WallClock, motion_guard, run_all, watches_cameras
 
 REPLAY_WAIT_MS = 5000  # one pipeline wait of a replayed recording (see _open_hardware_rig)
 SIMULATION_MODULE = "sim_fakes.registration"
@@ -56,7 +56,8 @@ def open_episode(request: RigRequest, settings, seed: int) -> Rig:
 def _open_hardware_rig(request: RigRequest, settings, seed: int) -> Rig:
     """UR5e arms with their Robotiq grippers, and a D455 (or its recording) per agent, each with the
     calibration file `deri calibrate` wrote for it. Cameras open first: a missing camera is found
-    before any control script runs on an arm."""
+    before any control script runs on an arm. A human partner watched by camera is looked for through
+    every agent's camera, with the glove colour its calibration file holds."""
     from app.hardware.d455.camera import D455Camera, D455Settings
     from app.hardware.ur5e.arm import open_ur5e_agent
     from calibration.files import load_calibration
@@ -65,9 +66,11 @@ def _open_hardware_rig(request: RigRequest, settings, seed: int) -> Rig:
     opened: list[Callable[[], None]] = []
     agents = []
     try:
-        cameras, calibrations, specs = [], [], []
+        cameras, calibrations, specs, watch_colours = [], [], [], []
         for spec in request.agents:  # app.rig.config.hardware_request saw to target and calibration files
             calibration, extras = load_calibration(spec.calibration)
+            if watches_cameras(request.human):
+                watch_colours.append(_glove_colours(spec, extras, request.human))
             spec = _calibrated(spec, extras)
             # A replay hands out every recorded frame in order, one per read: at the episode's pace,
             # so each look sees the next frame, however long the arms took in between. It keeps no
@@ -89,7 +92,15 @@ def _open_hardware_rig(request: RigRequest, settings, seed: int) -> Rig:
         run_all(list(reversed(opened)), reraise=False)
         raise
     return Rig(agents=agents, clock=clock, target_world=np.array(request.target_xy, dtype=float),
-               confirm=request.confirm)
+               confirm=request.confirm, monitor_thresholds=watch_colours)
+
+
+def _glove_colours(spec: AgentSpec, extras: dict, human: str):
+    """The colours an agent's camera sees the partner by: its calibrated scene colours and glove."""
+    if extras["glove"] is None:
+        raise UserError(f"--human {human}: {spec.calibration} (agent {spec.name}) has no glove colour; put the "
+                        "participant's glove in view and run `deri calibrate --steps glove`")
+    return replace(extras["colour_thresholds"], hand=extras["glove"])
 
 
 def _episode_recording(path: str | None, seed: int) -> str | None:

@@ -156,6 +156,20 @@ class RigRequest:
     confirm: Callable[[str], bool] = field(default=never_confirms, compare=False)
 
 
+# RigRequest.human: the fake world's simulated partner, or on UR5e arms how a partner is noticed.
+HUMAN_MODES = ("sim", "camera", "keys", "camera+keys")
+
+
+def watches_cameras(human: str | None) -> bool:
+    """The partner is seen in the cameras (their glove, the scene moving)."""
+    return human in ("sim", "camera", "camera+keys")
+
+
+def reads_keys(human: str | None) -> bool:
+    """The partner (or the operator for them) presses a key in the terminal to say they act."""
+    return human in ("keys", "camera+keys")
+
+
 def motion_guard(settings, spec: AgentSpec | None = None) -> MotionGuard:
     """The guard every motion of one agent passes: the run's limits, or the agent's own."""
     spec = spec or AgentSpec("", "")
