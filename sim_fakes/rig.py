@@ -61,19 +61,20 @@ def build_fake_rig(request: RigRequest, seed: int, settings, appearance: Appeara
 
 def build_world_following_rig(request: RigRequest, seed: int, settings) -> Rig:
     """The UR5e adapter and the Robotiq client against the controllers at the agents' hosts; the world
-    follows each arm (WorldFollower), its ropes decide the grasps (WorldGripper), its cameras look."""
+    follows each arm (WorldFollower), its ropes decide the grasps (WorldGripper), its cameras look. With
+    a human partner watched by camera, the simulated human acts in that world (in its time, which the
+    clock's timeline maps to the rig's)."""
     from app.hardware.ur5e.arm import open_ur5e_agent, probe_controller
-    from sim_fakes.world_follower import FollowingClock, WorldFollower, WorldGripper
+    from sim_fakes.world_follower import FollowingClock, WorldFollower, WorldGripper, WorldTimeline
 
-    if request.human is not None:
-        raise ValueError("the simulated human partner needs the fake arms (--fake)")
+    timeline = WorldTimeline()
     for spec in request.agents:  # a wrong host is said before the world is built
         probe_controller(spec.host)
 
     def ur5e(world: SimWorld, i: int, guard: MotionGuard) -> tuple[Arm, Gripper]:
         arm, robotiq = open_ur5e_agent(request.agents[i].host, guard)
         try:
-            follower = WorldFollower(world, i)
+            follower = WorldFollower(world, i, timeline=timeline)
             arm.on_poll = follower
             follower(arm.tcp_pose(), arm.joint_positions())  # the world's arm starts where the real one is
             return arm, WorldGripper(robotiq, world, i, follower)
@@ -82,14 +83,15 @@ def build_world_following_rig(request: RigRequest, seed: int, settings) -> Rig:
             arm.close()
             raise
 
-    return _build_rig(request, seed, settings, list(request.agents), ur5e, FollowingClock)
+    return _build_rig(request, seed, settings, list(request.agents), ur5e,
+                      lambda world: FollowingClock(world, timeline))
 
 
 def _build_rig(request: RigRequest, seed: int, settings, specs: list[AgentSpec | None], make_arm: ArmMaker,
                make_clock: Callable[[SimWorld], Clock], appearance: Appearance = PLAIN) -> Rig:
     """specs: per agent its hardware description (name, limits), None for a fake agent."""
     n_agents = len(specs)
-    with_human = request.human == "sim"
+    with_human = request.human in ("sim", "camera", "camera+keys")  # the simulated human, where cameras watch
     scenario = draw_task_scenario(request.task, seed, n_agents, request.episode_index)
     world = SimWorld(scenario, with_human=with_human, appearance=appearance)
     renderer = mujoco.Renderer(world.model, IMAGE_HEIGHT, IMAGE_WIDTH)
