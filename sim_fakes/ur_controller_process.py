@@ -67,7 +67,6 @@ def _state(emu) -> dict:
             "moving": emu.motion is not None,
             "last_move": emu.last_move,
             "motions": [dict(m) for m in emu.motions],
-            "motions": [dict(m) for m in emu.motions],
             "runtime_state": emu.runtime_state,
             "safety_mode": emu.safety_mode,
             "robot_mode": emu.robot_mode,
