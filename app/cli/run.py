@@ -25,6 +25,12 @@ class HumanPartner(str, Enum):
     camera_keys = "camera+keys"
 
 
+class ConfirmMode(str, Enum):
+    step = "step"
+    motion = "motion"
+    off = "off"
+
+
 class HumanBehaviour(str, Enum):
     cooperative = "cooperative"
     idle = "idle"
@@ -79,6 +85,17 @@ def run(
                                    "candidate pull and the chosen one, the box's path, the human partner."),
     rrd: Optional[Path] = typer.Option(None, "--rrd", help="Save the same view to this Rerun file (.rrd; open it "
                                        "with `rerun FILE`); a study session saves view.rrd beside its log."),
+    confirm: Optional[ConfirmMode] = typer.Option(
+        None, "--confirm", help="On UR5e arms, what the operator confirms (y/n) before the arms move: step (each "
+                                "step's grasp and pull, drawn over the camera image in plans/ and given in the base "
+                                "frame), motion (every motion) or off [default: step; off against emulated "
+                                "controllers, --camera fake]."),
+    plan_only: bool = typer.Option(False, "--plan-only",
+                                   help="On UR5e arms: perceive and decide on the live cameras, draw and say each "
+                                        "episode's plan, never move an arm."),
+    reset_pause: bool = typer.Option(True, "--reset-pause/--no-reset-pause",
+                                     help="On UR5e arms, wait between episodes until the operator has reset the "
+                                          "scene and pressed Enter (never for a simulated scene)."),
 ) -> None:
     """Run goal-reaching episodes and report SR, SO, FO and SC."""
     params = dict(fake=fake, robot=robot, camera=camera, agents=agents, episodes=episodes, seed=seed,
@@ -86,7 +103,8 @@ def run(
                   human_timeout=human_timeout, hosts=host, serials=serial,
                   record=str(record) if record else None, replay=str(replay) if replay else None,
                   config=str(config) if config else None, models=str(models) if models else None,
-                  with_=with_, without=without, protocol=protocol)
+                  with_=with_, without=without, protocol=protocol,
+                  confirm=confirm.value if confirm is not None else None, plan_only=plan_only, reset_pause=reset_pause)
     execute_run(params, out, session, survey, view=view, rrd=rrd)
 
 
@@ -113,15 +131,49 @@ def _device_output_to_log() -> None:
 
 
 def _operator_confirms(question: str) -> bool:
-    """Ask on the terminal and read one line from stdin: only an explicit y or yes confirms; the end
-    of input (nobody there, a non-interactive run) declines, and is said as such."""
-    console.print(f"[bold yellow]{question}[/] type y and Enter to confirm: ", end="")
+    """Ask on the terminal and read one line from stdin: only an explicit y or yes confirms, n or no
+    declines, any other answer repeats the question; the end of input (nobody there, a non-interactive
+    run) declines, and is said as such."""
+    while True:
+        console.print(f"[bold yellow]{question}[/] type y or n and Enter: ", end="")
+        answer = sys.stdin.readline()
+        if not answer:
+            console.print("end of input (stdin is closed): not confirmed", highlight=False)
+            return False
+        console.print()
+        if answer.strip().lower() in ("y", "yes", "n", "no"):
+            return answer.strip().lower() in ("y", "yes")
+        console.print(f"answer y or n (not {answer.strip()!r})", highlight=False)
+
+
+def _operator_answer(prompt: str) -> str | None:
+    """One line the operator types after `prompt`; None at the end of input (stdin closed)."""
+    from rich.markup import escape
+
+    console.print(f"[bold yellow]{escape(prompt)}[/]", end="", highlight=False)
     answer = sys.stdin.readline()
-    if not answer:
-        console.print("end of input (stdin is closed): not confirmed", highlight=False)
-        return False
     console.print()
-    return answer.strip().lower() in ("y", "yes")
+    return answer if answer else None
+
+
+def _say(text: str) -> None:
+    console.print(text, highlight=False, soft_wrap=True)
+
+
+def _operator(params: dict, request, config, out: Path):
+    """The operator's control of a run on UR5e arms (app/control/operator.py); None in the fake world,
+    where --confirm and --plan-only have nothing to hold back."""
+    from app.control.operator import OperatorControl
+    from app.rig.config import ready_joints
+
+    if request.fake:
+        return None
+    simulated_scene = request.camera == "fake"  # emulated controllers: nothing physical moves, the world redraws
+    confirm = params.get("confirm") or ("off" if simulated_scene else "step")
+    return OperatorControl(_operator_answer, _say, confirm, bool(params.get("plan_only")),
+                           ready_joints(config, request.n_agents),
+                           reset_pause=bool(params.get("reset_pause", True)) and not simulated_scene,
+                           plans=out / "plans")
 
 
 def execute_run(params: dict, out: Path, session_folder: Path | None, survey: bool,
@@ -151,6 +203,7 @@ def execute_run(params: dict, out: Path, session_folder: Path | None, survey: bo
     if human not in ("none", "sim") and fake:
         raise UserError(f"--human {human} watches a partner beside UR5e arms (--robot ur5e); the fake world's "
                         "partner is --human sim")
+    rig_config = None
     if fake:
         if config_path or robot or params.get("hosts"):
             raise UserError("--fake runs the fake world's own arms: --robot, --host and --config are for UR5e arms "
@@ -161,24 +214,31 @@ def execute_run(params: dict, out: Path, session_folder: Path | None, survey: bo
     else:
         from app.rig.config import hardware_request, load_rig_config
 
+        rig_config = load_rig_config(config_path) if config_path else None
         request, settings = hardware_request(
-            load_rig_config(config_path) if config_path else None, robot, camera, params.get("hosts", []),
+            rig_config, robot, camera, params.get("hosts", []),
             params.get("serials", []), params.get("record"), params.get("replay"), _operator_confirms)
         params = {**params, "robot": request.robot, "camera": request.camera, "agents": request.n_agents}
         if human != "none":
             request = replace(request, human=human, human_behaviour=params["human_behaviour"])
         robot = f"{request.robot} at {', '.join(a.host for a in request.agents)}, camera {request.camera}"
+    if fake and (params.get("confirm") or params.get("plan_only")):
+        raise UserError("--confirm and --plan-only hold back UR5e arms (--robot ur5e); the fake world's arms "
+                        "move without asking")
     if params.get("max_steps"):  # the flag over the config file's settings
         settings = replace(settings, max_steps=params["max_steps"])
     settings = replace(settings, protocol=protocol)
     session = None
     if session_folder is not None:
         session = Session(session_folder)
-        _start_session_run(session, params, settings, resuming=seeds is not None)
+        from app.cli.session import start_session_run
+
+        start_session_run(session, params, settings, request, seeds)
         out = session.folder
     out = prepare_out(out, its_session=session is not None)
     if session is None:
         claim_run_folder(out)  # a folder deri run did not make is refused, never cleared
+    operator = _operator(params, request, rig_config, out)
     if not fake:
         _log_hardware_to(out / "hardware.log")
         _device_output_to_log()
@@ -195,14 +255,18 @@ def execute_run(params: dict, out: Path, session_folder: Path | None, survey: bo
                   f"{len(seeds)} episode(s) from seed {seeds[0] if seeds else '-'}, policy {what['name']}, "
                   f"protocol {protocol}{partner}, "
                   f"output in {out}")
+    if operator is not None:
+        console.print("  plan only: the arms never move" if operator.plan_only else
+                      f"  operator confirms: {operator.confirm} (--confirm step|motion|off); each arm first goes "
+                      "to its ready pose", highlight=False)
     from app.control.live_view import open_live_view, session_rrd
 
     live = open_live_view(view, rrd if rrd is not None or session is None else session_rrd(session.folder))
     if live is not None and live.recording.notice:
-        console.print(live.recording.notice, highlight=False)
+        console.print(live.recording.notice, highlight=False, soft_wrap=True)
     try:
         summary = run_episodes(request, settings, chosen, seeds, out, console, params["human_timeout"], session,
-                               what, observer=live)
+                               what, observer=live, operator=operator)
     except BaseException:
         if session is not None:
             try:
@@ -222,29 +286,6 @@ def execute_run(params: dict, out: Path, session_folder: Path | None, survey: bo
             from app.cli.session import ask_survey
 
             ask_survey(session)
-
-
-def _start_session_run(session, params: dict, settings, resuming: bool = False) -> None:
-    """Record what a session runs with (once), so that it can be resumed and audited; a session that
-    has run already is only resumed (`deri session resume`), never run again with other parameters."""
-    from dataclasses import asdict
-
-    from app.recording.session import content_hash
-
-    meta = session.meta()
-    if not meta.get("consent", {}).get("given"):
-        raise UserError(f"{session.folder}: no consent recorded; nothing is run or recorded")
-    if "run" in meta and not resuming:
-        raise UserError(f"session {meta['participant']} of study {meta['study']} has been run already "
-                        f"(status {meta.get('status', '?')}): `deri session resume --study {meta['study']} "
-                        f"--participant {meta['participant']}` runs the episodes it has not finished")
-    if "run" not in meta:
-        session.update(run=params, seeds=list(range(params["seed"], params["seed"] + params["episodes"])),
-                       config_hash=content_hash(asdict(settings)),
-                       calibration_hash=content_hash("simulator truth" if params["fake"] else "per-agent files"),
-                       hardware={"robot": params["robot"] or "fake", "camera": params["camera"] or "fake",
-                                 "serials": []})
-    session.update(status="running")
 
 
 def _print_summary(summary: dict, policy: str) -> None:

@@ -8,14 +8,17 @@ refuses study sessions, datasets and trained models before that (app/cli/common.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from functools import partial
 from pathlib import Path
+from typing import Iterator
 
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from app.control.episode import run_episode
 from app.control.episode_observer import EpisodeObserver
+from app.control.operator import OperatorControl, StepDisplay
 from app.core.episode_result import EpisodeResult, StepRecord
 from app.core.errors import UserError
 from app.recording.event_log import EventLog, Unreadable, WriteFailed, read_json_file, write_json
@@ -30,8 +33,9 @@ from app.core.settings import Settings
 from app.control.turn_taking import DEFAULT_TIMEOUT_S, turn_taking_for
 from app.core.provenance import provenance
 
-OUTPUTS = ("summary.json", "events.jsonl", "episode_*.png", "decisions/episode_*.png")
-LEFTOVERS = ("summary.json.tmp", ".episode_*.tmp-*.png", "decisions/.episode_*.tmp-*.png")  # of a killed run
+OUTPUTS = ("summary.json", "events.jsonl", "episode_*.png", "decisions/episode_*.png", "plans/episode_*.png")
+LEFTOVERS = ("summary.json.tmp", ".episode_*.tmp-*.png", "decisions/.episode_*.tmp-*.png",
+             "plans/.episode_*.tmp-*.png")  # of a killed run
 RUN_MARK = ".deri-run"  # in every folder `deri run` made: only such a folder is ever cleared
 _MARK_TEXT = '{"made_by": "deri run", "note": "deri run clears this folder before each run into it"}\n'
 
@@ -90,15 +94,55 @@ def describe_step(seed: int, rec: StepRecord) -> str:
             f"{rec.grasp_world[1]:+.2f}) -> pull {path}, {outcome}; box to target {rec.distance:.3f} m")
 
 
+class ProgressDisplay(StepDisplay):
+    """The operator's status line: on a terminal a row of the run's progress display (the phase, and a
+    bar for the pull); elsewhere (a pipe, a log) a plain line per phase and per quarter of the pull."""
+
+    def __init__(self, progress: Progress, console: Console):
+        self.progress, self.console = progress, console
+        self.live = console.is_terminal
+        self.task = progress.add_task("", total=1.0, visible=False, count="")
+        self._said: tuple | None = None
+
+    def show(self, text: str, fraction: float | None) -> None:
+        if self.live:
+            self.progress.update(self.task, description=text, completed=fraction or 0.0, visible=True,
+                                 count="" if fraction is None else f"{100 * fraction:.0f}%")
+            return
+        said = (text, None if fraction is None else int(4 * fraction))
+        if said != self._said:
+            self._said = said
+            self.console.print(f"    {text}" + ("" if fraction is None else f" {100 * fraction:.0f}%"),
+                               highlight=False)
+
+    def clear(self) -> None:
+        self._said = None
+        self.progress.update(self.task, visible=False)
+
+    @contextmanager
+    def paused(self) -> Iterator[None]:
+        """The live display stopped while a question waits for its answer, so that it does not redraw over it."""
+        if not self.live:
+            yield
+            return
+        self.progress.stop()
+        try:
+            yield
+        finally:
+            self.progress.start()
+
+
 def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds: list[int] | range, out: Path,
                  console: Console, human_timeout: float = DEFAULT_TIMEOUT_S, session: Session | None = None,
-                 method: dict | None = None, observer: EpisodeObserver | None = None) -> dict:
+                 method: dict | None = None, observer: EpisodeObserver | None = None,
+                 operator: OperatorControl | None = None) -> dict:
     """Run the episodes into `out`; for a study session (out is its folder) append to its log with
     an fsync per event, keep the frames, and summarise every episode the session has finished.
     summary.json is written after every episode; a write that fails (a full disk) ends the run with
     one line, the arms stopped and the last good summary kept. `method` (what ran: its name, the
     protocol, its additions) goes into summary.json as it is. `observer` (the live view) is told what
-    every episode does as it happens."""
+    every episode does as it happens. `operator` (on the rig): the questions before the arms move, the
+    status line of each step, the pause to reset the scene between episodes (OperatorControl)."""
     if not seeds:
         raise UserError("no episodes to run")
     if len(seeds) > MAX_EPISODES:
@@ -126,26 +170,38 @@ def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds:
     try:
         if session is None:
             clear_outputs(out)
-        with PngWriter(console) as pngs, EventLog(out / "events.jsonl", fsync=session is not None) as log, Progress(
-            TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
-            TimeElapsedColumn(), console=console, transient=True, disable=len(seeds) == 1,
+        stamp = session.event_stamp() if session is not None else None  # the attempt every event belongs to
+        with PngWriter(console) as pngs, EventLog(out / "events.jsonl", fsync=session is not None,
+                                                  stamp=stamp) as log, Progress(
+            TextColumn("[progress.description]{task.description}"), BarColumn(), TextColumn("{task.fields[count]}"),
+            TimeElapsedColumn(), console=console, transient=True, disable=not console.is_terminal,
         ) as progress:
-            bar = progress.add_task("episodes", total=len(seeds))
+            bar = progress.add_task("episodes", total=len(seeds), visible=len(seeds) > 1, count=f"0/{len(seeds)}")
+            if operator is not None:
+                operator.display = ProgressDisplay(progress, console)
 
             def show_step(seed: int, rec: StepRecord) -> None:
                 console.print(describe_step(seed, rec))
                 # a study session's folder holds only what its README lists
                 if session is None and (draw := policy.decision_plot()) is not None:
                     pngs.submit(draw, out / "decisions" / f"episode_{seed:04d}_step_{rec.step:02d}.png")
-            for seed in seeds:
+            for done, seed in enumerate(seeds):
+                if done and operator is not None:
+                    operator.between_episodes(done, len(seeds))  # before the next episode's rig opens
                 rig, pending = pending or open_episode(request, settings, seed), None
                 with rig:
+                    # a plan-only run moves nothing, so it has no turns to take
+                    turns = None if operator is not None and operator.plan_only else \
+                        turn_taking_for(rig, request, human_timeout)
+                    if operator is not None:  # the human partner's key signal lets go of the terminal to ask
+                        signal = turns.detector.signal if turns is not None else None
+                        operator.pause_with([signal.paused] if signal is not None else [])
                     result = run_episode(rig, policy, settings, seed, log,
                                          on_step=lambda rec, seed=seed: show_step(seed, rec),
-                                         turns=turn_taking_for(rig, request, human_timeout),
+                                         turns=turns,
                                          frames=(lambda step, seed=seed: session.frame_sink(seed, step))
                                          if session is not None else None,
-                                         observer=observer)
+                                         observer=observer, operator=operator)
                 results.append(result)
                 summary = write_summary()  # before the episode is announced: what is said is on disk
                 pngs.submit(partial(plot_episode, result, reach, settings.stop_distance, settings.success_distance),
@@ -153,7 +209,7 @@ def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds:
                 verdict = "[green]success[/]" if result.success else "[red]failure[/]"
                 console.print(f"episode {seed}: {verdict} after {result.steps} steps ({result.reason}), "
                               f"final offset {result.final_offset:.3f} m")
-                progress.advance(bar)
+                progress.update(bar, advance=1, count=f"{done + 1}/{len(seeds)}")
     except WriteFailed as exc:  # a full disk: the arms are stopped by now (the rig's `with`)
         said = (f"{out / 'summary.json'} keeps the {kept[0]} finished episode(s)" if kept[0]
                 else "no episode had finished")

@@ -113,7 +113,7 @@ def test_kill_9_loses_at_most_one_event_and_the_session_resumes(tmp_path):
     show = deri("session", "show", "--study", "pilot", "--participant", "P001", "--root", str(root))
     assert show.returncode == 0, show.stderr
     assert f"events.jsonl line {len(lines_before) + 1}: not valid JSON" in show.stdout
-    assert "running" in show.stdout  # its status says it never finished
+    assert "status: interrupted" in show.stdout  # its process is gone: it never finished
     resume = deri("session", "resume", "--study", "pilot", "--participant", "P001", "--root", str(root),
                   "--no-survey")
     assert resume.returncode == 0, resume.stderr
