@@ -547,10 +547,8 @@ class Session:
         number = max((a["number"] for a in attempts), default=0) + 1
         record = {"number": number, "started": _now(), "outcome": "running", **this_process(),
                   "build_version": build_version(), "provenance": provenance(), **record}
-        self.update(attempts=[*attempts, record], attempt=number, status="running",
-                    calibration_hash=record.get("calibration_hash", meta.get("calibration_hash")),
-                    **({"calibration": record["calibration"]} if "calibration" in record else {}),
-                    **({"hardware": record["hardware"]} if "hardware" in record else {}))
+        latest = {key: record[key] for key in ("calibration_hash", "calibration", "hardware") if key in record}
+        self.update(attempts=[*attempts, record], attempt=number, status="running", **latest)
         with EventLog(self.events_path, fsync=True, stamp={"attempt": number}) as log:
             log.write({"type": "attempt", "started": record["started"], "seeds": record.get("seeds", [])})
         return number
