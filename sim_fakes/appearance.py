@@ -11,7 +11,7 @@ the floor it lies on at 4 m (the stereo noise there is larger than the rope).
 from __future__ import annotations
 
 import colorsys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -122,6 +122,22 @@ def _floor_colour(rng: np.random.Generator) -> tuple[float, float, float]:
     saturation = rng.uniform(0.0, 0.3)
     value = rng.uniform(0.25, 0.8)
     return tuple(float(c) for c in colorsys.hsv_to_rgb(hue, saturation, value))
+
+
+def toward_tolerance_edge(appearance: Appearance, t: float) -> Appearance:
+    """`appearance` with the rope's, box's and indicator's colours moved `t` of the way from where they
+    are to the dim, shifted edge of the tolerance above, as a dimmer, tinted light moves what the
+    camera sees of them: hue +HUE_TOLERANCE_DEG, saturation and value times the low ends of their
+    scales (t = 1: at the edge; above 1: past it). The floor keeps its look."""
+    def moved(rgba: Colour) -> Colour:
+        h, s, v = colorsys.rgb_to_hsv(*rgba[:3])
+        h = (h + t * HUE_TOLERANCE_DEG / 360.0) % 1.0
+        s = min(1.0, max(0.0, s * (1.0 - t * (1.0 - SATURATION_SCALE[0]))))
+        v = min(1.0, max(0.0, v * (1.0 - t * (1.0 - VALUE_SCALE[0]))))
+        return (*(float(c) for c in colorsys.hsv_to_rgb(h, s, v)), rgba[3])
+
+    return replace(appearance, rope_rgba=moved(appearance.rope_rgba), box_rgba=moved(appearance.box_rgba),
+                   indicator_rgba=moved(appearance.indicator_rgba))
 
 
 def _near(rgba: Colour, rng: np.random.Generator) -> Colour:

@@ -71,10 +71,13 @@ ABORT_POLL_PERIOD = 0.5  # s of simulation between checks of the watch condition
 
 class FakeArm(Arm):
     def __init__(self, world: SimWorld, agent: int, guard: MotionGuard, start_xyz=(0.0, 0.5, 0.4),
-                 instant_free_moves: bool = False):
+                 instant_free_moves: bool = False, pull_short_m: float = 0.0):
         super().__init__(guard)
         self.world = world
         self.agent = agent
+        # A reality-gap shift (sim_fakes/shifts.py): every motion holding the rope stops this far
+        # before its goal, on its line, as an arm that settles short under the rope's tension.
+        self.pull_short_m = pull_short_m
         # Data generation skips the simulated time of empty-handed moves: the mocap arm touches
         # nothing, so the physics would only idle while it travels. Moves holding the rope always run.
         self.instant_free_moves = instant_free_moves
@@ -91,7 +94,21 @@ class FakeArm(Arm):
     def tcp_pose(self) -> np.ndarray:
         return self._T.copy()
 
+    def holding(self) -> bool:
+        """Whether this arm's hand holds a rope link."""
+        return bool(self.world.data.eq_active[self._grasps].any())
+
+    def _short_of(self, T_goal: np.ndarray) -> np.ndarray:
+        """The goal of a motion holding the rope, pull_short_m back towards where it starts."""
+        delta = T_goal[:3, 3] - self._T[:3, 3]
+        distance = float(np.linalg.norm(delta))
+        T = T_goal.copy()
+        T[:3, 3] = self._T[:3, 3] + delta * (max(distance - self.pull_short_m, 0.0) / distance if distance else 0.0)
+        return T
+
     def _move_linear(self, T_goal: np.ndarray, speed: float, acceleration: float) -> None:
+        if self.pull_short_m > 0.0 and self.holding():
+            T_goal = self._short_of(T_goal)
         q_goal = ur5e.inverse(T_goal, self.q, _tcp_offset())
         if q_goal is None:
             p = T_goal[:3, 3]
@@ -125,7 +142,7 @@ class FakeArm(Arm):
 
         if self._should_abort():  # never start a motion while the watch condition holds
             raise MotionAborted("motion not started: the watch condition holds")
-        if self.instant_free_moves and not self.world.data.eq_active[self._grasps].any():
+        if self.instant_free_moves and not self.holding():
             self.motions.append((t0, t0, False))
             self._T, self.q = T_goal.copy(), q_goal
             self.world.pose_arm(self.agent, self.q, self.gripper_opening)

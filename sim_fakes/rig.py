@@ -4,6 +4,7 @@ controller (the loopback emulator) that the world follows (--robot ur5e --camera
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Callable
 
 import mujoco
@@ -21,6 +22,7 @@ from sim_fakes.gripper import FakeGripper
 from sim_fakes.human import SimulatedHuman
 from sim_fakes.held_rope import hold_rope_ends
 from sim_fakes.scenario import draw_task_scenario
+from sim_fakes.shifts import WorldSetup, apply as apply_shifts, believed_camera_pose
 from sim_fakes.world import IMAGE_HEIGHT, IMAGE_WIDTH, SimWorld, T_base_camera
 
 
@@ -32,8 +34,8 @@ MONITOR_WIDTH, MONITOR_HEIGHT = 212, 120  # quarter-size views for watching the 
 # 60 sessions are the same with either view (benchmarks/turn_taking.py; a few sessions take another course).
 MONITOR_QUALITY = {"offsamples": 0, "numslices": 8, "numstacks": 8}
 
-# (world, agent index, guard) -> the agent's arm and gripper
-ArmMaker = Callable[[SimWorld, int, MotionGuard], tuple[Arm, Gripper]]
+# (world, agent index, guard, the shifted setup) -> the agent's arm and gripper
+ArmMaker = Callable[[SimWorld, int, MotionGuard, WorldSetup], tuple[Arm, Gripper]]
 
 
 def monitor_renderer(model: mujoco.MjModel) -> mujoco.Renderer:
@@ -52,9 +54,9 @@ def monitor_renderer(model: mujoco.MjModel) -> mujoco.Renderer:
 
 def build_fake_rig(request: RigRequest, seed: int, settings, appearance: Appearance = PLAIN) -> Rig:
     """`appearance`: how the world looks (sim_fakes.appearance.draw_appearance(seed) for a random look)."""
-    def fake_arm(world: SimWorld, i: int, guard: MotionGuard) -> tuple[Arm, Gripper]:
-        arm = FakeArm(world, i, guard, settings.retreat_xyz)
-        return arm, FakeGripper(world, arm)
+    def fake_arm(world: SimWorld, i: int, guard: MotionGuard, setup: WorldSetup) -> tuple[Arm, Gripper]:
+        arm = FakeArm(world, i, guard, settings.retreat_xyz, pull_short_m=setup.pull_short_m)
+        return arm, FakeGripper(world, arm, miss_rate=setup.grasp_miss_rate)
 
     return _build_rig(request, seed, settings, [None] * request.n_agents, fake_arm, SimClock, appearance)
 
@@ -68,10 +70,12 @@ def build_world_following_rig(request: RigRequest, seed: int, settings) -> Rig:
     from sim_fakes.world_follower import FollowingClock, WorldFollower, WorldGripper, WorldTimeline
 
     timeline = WorldTimeline()
+    if any(name in ("pull-short-mm", "grasp-miss") for name, _ in request.shift):
+        raise ValueError("the pull-short-mm and grasp-miss shifts need the fake arms (--fake)")
     for spec in request.agents:  # a wrong host is said before the world is built
         probe_controller(spec.host)
 
-    def ur5e(world: SimWorld, i: int, guard: MotionGuard) -> tuple[Arm, Gripper]:
+    def ur5e(world: SimWorld, i: int, guard: MotionGuard, setup: WorldSetup) -> tuple[Arm, Gripper]:
         arm, robotiq = open_ur5e_agent(request.agents[i].host, guard)
         try:
             follower = WorldFollower(world, i, timeline=timeline)
@@ -89,24 +93,30 @@ def build_world_following_rig(request: RigRequest, seed: int, settings) -> Rig:
 
 def _build_rig(request: RigRequest, seed: int, settings, specs: list[AgentSpec | None], make_arm: ArmMaker,
                make_clock: Callable[[SimWorld], Clock], appearance: Appearance = PLAIN) -> Rig:
-    """specs: per agent its hardware description (name, limits), None for a fake agent."""
+    """specs: per agent its hardware description (name, limits), None for a fake agent. The request's
+    reality-gap shift (sim_fakes/shifts.py) changes the scenario's physics and the look before the
+    world is built, the calibration each agent is given, and the arms' pulls and grasps."""
     n_agents = len(specs)
     with_human = request.human in ("sim", "camera", "camera+keys")  # the simulated human, where cameras watch
     scenario = draw_task_scenario(request.task, seed, n_agents, request.episode_index)
+    setup = apply_shifts(WorldSetup(scenario.physics, appearance), request.shift)
+    scenario, appearance = replace(scenario, physics=setup.physics), setup.appearance
     world = SimWorld(scenario, with_human=with_human, appearance=appearance)
+    miscalibration = np.random.default_rng([seed, 0xCA1B])  # its own stream: nothing else draws from it
     renderer = mujoco.Renderer(world.model, IMAGE_HEIGHT, IMAGE_WIDTH)
     renderers = [renderer]
     agents: list[Agent] = []
     try:
         for i, spec in enumerate(specs):
-            arm, gripper = make_arm(world, i, motion_guard(settings, spec))
+            arm, gripper = make_arm(world, i, motion_guard(settings, spec), setup)
             agents.append(
                 Agent(
                     name=spec.name if spec is not None else f"agent{i}",
                     arm=arm,
                     gripper=gripper,
                     camera=FakeRGBDCamera(world, renderer, i, seed=seed * 1000 + i, appearance=appearance),
-                    calibration=AgentCalibration(T_base_camera(), world.T_world_base[i]),
+                    calibration=AgentCalibration(believed_camera_pose(T_base_camera(), setup, miscalibration),
+                                                 world.T_world_base[i]),
                     rope_length_m=scenario.rope_lengths[i],
                 )
             )
