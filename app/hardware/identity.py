@@ -11,7 +11,7 @@ camera it was made with in its device info.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Callable
+from collections.abc import Callable
 
 from app.core.errors import UserError
 

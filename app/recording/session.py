@@ -922,9 +922,9 @@ def study_report(study: str, sessions: list[Session], rows: list[dict], surveys:
         lines.append(f"| {i + 1}. {question} | {yes:.0f}% | {100 - yes:.0f}% |" if answers
                      else f"| {i + 1}. {question} | - | - |")
     if session_rows:
-        lines += ["", "| participant | status | attempts | episodes | successes | steps | task time (s) | human "
-                  "actions | wait (s) | stops for the human | interventions | calibration | deri |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        header = ("participant", "status", "attempts", "episodes", "successes", "steps", "task time (s)",
+                  "human actions", "wait (s)", "stops for the human", "interventions", "calibration", "deri")
+        lines += ["", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for r in session_rows:
             cells = [r["participant"], r["status"], r["attempts"], f"{r['episodes_finished']}/{r['episodes_planned']}",
                      r["successes"], r["steps"], "-" if r["task_time_s"] is None else f"{r['task_time_s']:.1f}",
@@ -932,8 +932,8 @@ def study_report(study: str, sessions: list[Session], rows: list[dict], surveys:
                      r["interventions"], f"{r['calibration']} {r['calibration_hash']}".strip() or "-",
                      r["build_version"] or "-"]
             lines.append("| " + " | ".join(str(c) for c in cells) + " |")
-        lines += ["", "Task time is on the rig's clock (simulation time in the fake world); only the attempt that "
-                  "finished an episode counts."]
+        lines += ["", ("Task time is on the rig's clock (simulation time in the fake world); only the attempt "
+                       "that finished an episode counts.")]
     if comments_left_out:
         lines += ["", "Survey comments left out (they appeared to hold contact details):", ""]
         lines += [f"- {p}, question {q}: {', '.join(held)}" for p, q, held in comments_left_out]

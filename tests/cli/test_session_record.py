@@ -7,7 +7,6 @@ recording through the real pyrealsense2)."""
 
 import csv
 import hashlib
-import io
 import json
 import os
 import signal
@@ -114,7 +113,7 @@ def test_a_flagged_comment_the_experimenter_keeps_is_stored_and_exported_as_type
 
 
 def test_the_export_tables_account_for_every_step_human_action_wait_and_stop_in_the_log(study):
-    root, folder, _, out, _ = study
+    _, folder, _, out, _ = study
     log = events(folder)
     steps = [e for e in log if e["type"] == "step"]
     table = rows(out / "pilot_steps.csv")
@@ -141,7 +140,7 @@ def test_the_export_tables_account_for_every_step_human_action_wait_and_stop_in_
 
 
 def test_a_completed_session_is_not_run_again_with_other_parameters(study):
-    root, folder, _, _, _ = study
+    _, folder, _, _, _ = study
     before = snapshot(folder)
     again = deri("run", "--fake", *FAST, "--episodes", "2", "--seed", "9", "--max-steps", "1", "--no-survey",
                  "--session", folder)
@@ -215,7 +214,7 @@ def _calibration_file(path: Path, serial: str, residual_mm: float) -> None:
 
     record = files.empty_record(path.stem, "127.0.0.2")
     record.update(
-        camera={"intrinsics": dict(width=848, height=480, fx=430.0, fy=430.0, cx=423.5, cy=239.5),
+        camera={"intrinsics": {"width": 848, "height": 480, "fx": 430.0, "fy": 430.0, "cx": 423.5, "cy": 239.5},
                 "depth_scale_m": 0.001, "serial": serial},
         T_base_cam=files.matrix_to_json(T_base_camera()),
         handeye={"residual_mm": residual_mm, "residual_deg": 0.1, "n_poses": 12},
