@@ -7,7 +7,8 @@ ignored while it moves). Any cue, or a pending key press, counts as activity.
 Key presses are read by a thread that waits on the terminal (or any readable file: a pipe, a pty)
 with select, so nothing in the episode loop blocks on it; a press is latched until the loop takes
 it. On a terminal the thread reads single keys (cbreak mode) and gives the terminal back, in its
-normal line mode, while an operator's question is asked (`pausing`).
+normal line mode, while an operator's question is asked (`KeySignal.pausing`, or `keys_paused()`
+around any code that reads the terminal itself).
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ import sys
 import termios
 import threading
 import tty
-from contextlib import contextmanager
+import weakref
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from typing import Callable, Iterator, Sequence
 
@@ -35,6 +37,18 @@ MONITOR_WIDTH = 212  # masks compared at this width: enough to see a hand, cheap
 class ActivityReading:
     active: bool
     reasons: tuple[str, ...]
+
+
+_WATCHING: "weakref.WeakSet[KeySignal]" = weakref.WeakSet()  # the key signals started and not stopped
+
+
+@contextmanager
+def keys_paused() -> Iterator[None]:
+    """Every key signal paused while the caller reads the terminal itself (an operator's question)."""
+    with ExitStack() as stack:
+        for signal in list(_WATCHING):
+            stack.enter_context(signal.paused())
+        yield
 
 
 class KeySignal:
@@ -59,6 +73,7 @@ class KeySignal:
                 return self  # nothing to read (stdin replaced by an object without a file): no presses
             self._thread = threading.Thread(target=self._watch, name="key-signal", daemon=True)
             self._thread.start()
+            _WATCHING.add(self)
         return self
 
     def _single_keys(self) -> None:
@@ -68,7 +83,10 @@ class KeySignal:
 
     def _line_mode(self) -> None:
         if self._saved is not None:
-            termios.tcsetattr(self._fd, termios.TCSADRAIN, self._saved)
+            try:
+                termios.tcsetattr(self._fd, termios.TCSADRAIN, self._saved)
+            except termios.error:
+                pass  # the terminal is gone: nothing to give back
             self._saved = None
 
     def _watch(self) -> None:
@@ -100,7 +118,10 @@ class KeySignal:
         try:
             yield
         finally:
-            self._paused = False
+            with self._lock:  # single keys again before anything more is typed
+                self._paused = False
+                if self._thread is not None and self._thread.is_alive():
+                    self._single_keys()
 
     def pausing(self, ask: Callable[[str], bool]) -> Callable[[str], bool]:
         """`ask` (an operator's yes/no question on the terminal) with this signal paused meanwhile."""
@@ -120,6 +141,7 @@ class KeySignal:
         return pressed
 
     def stop(self) -> None:
+        _WATCHING.discard(self)
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=1.0)
