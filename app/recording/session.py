@@ -867,7 +867,9 @@ def export_study(root: Path, study: str, out: Path) -> dict:
         archive = out / f"{study}.tar.gz"
         tmp = archive.with_name(archive.name + ".tmp")
         try:
-            with tarfile.open(tmp, "w:gz") as tar:
+            # gzip level 6, not tarfile's 9: frames and .rrd files are compressed already, and 9 takes
+            # several times as long for a percent or two
+            with tarfile.open(tmp, "w:gz", compresslevel=6) as tar:
                 for session in sessions:
                     arcname = f"{study}/{session.folder.name}"
                     replaced = screened.get(session.survey_path)

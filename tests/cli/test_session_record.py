@@ -234,7 +234,7 @@ def test_on_the_rig_the_calibration_hash_is_over_the_files_and_the_serials_are_t
     from app.rig.config import hardware_request, load_rig_config
     from sim_fakes.ur_controller_process import EmulatorProcess
 
-    write_recording(tmp_path / "left.db3", synthetic_frames(20), serial="000000000001", pace=False)
+    write_recording(tmp_path / "left.db3", synthetic_frames(40), serial="000000000001", pace=False)
     calibration = tmp_path / "left.json"
     _calibration_file(calibration, "000000000001", residual_mm=1.0)
     config = tmp_path / "rig.toml"

@@ -90,6 +90,7 @@ def study(tmp_path_factory):
                stdin=SURVEY_ANSWERS, timeout=600)
     assert run.returncode == 0, run.stderr
     meta = json.loads((good / "session.json").read_text())
+    (good / "view.rrd").unlink(missing_ok=True)  # megabytes of live view, copied 30 times, are not what is tested here
     cases = {}
     plan = ([(n, "events.jsonl", w, e) for n, w, e in EVENT_CASES] + [(n, "session.json", w, e) for n, w, e in META_CASES]
             + [(n, "survey.json", w, e) for n, w, e in SURVEY_CASES] + SPECIAL_CASES)
