@@ -176,7 +176,35 @@ def _shown(value: object, limit: int = 400) -> str:
     return one_line(str(value), limit)
 
 
-PANEL_LEFT_OUT = ("run", "attempts", "provenance", "status")  # shown on their own lines below
+MAX_SHOWN_AGENTS = 8  # a rig has one or two arms; a damaged file may list any number
+PANEL_LEFT_OUT = ("run", "attempts", "provenance", "status", "calibration", "hardware")  # shown in their own way
+
+
+def _get(record: object, key: str) -> object:
+    """record[key] if record is an object that has it (a file's contents may be anything), else None."""
+    return record.get(key) if isinstance(record, dict) else None
+
+
+def _record_lines(meta: dict) -> list[str]:
+    """The latest attempt's calibration and devices, one line per agent."""
+    lines = []
+    calibration = meta.get("calibration")
+    if calibration is not None:
+        files = _get(calibration, "agents")
+        named = "; ".join(f"{_get(f, 'agent')}: {_get(f, 'file')} sha256 {_get(f, 'sha256')}"
+                          for f in (files[:MAX_SHOWN_AGENTS] if isinstance(files, list) else []))
+        lines.append(f"calibration: {_get(calibration, 'kind')}, hash {_get(calibration, 'hash')}"
+                     + (f" ({named})" if named else ""))
+    agents = _get(meta.get("hardware"), "agents")
+    for i, agent in enumerate(agents[:MAX_SHOWN_AGENTS] if isinstance(agents, list) else []):
+        arm, camera = _get(agent, "arm"), _get(agent, "camera")
+        arm_text = arm if isinstance(arm, str) else \
+            f"{_get(arm, 'model')} serial {_get(arm, 'serial')} at {_get(arm, 'host')}"
+        camera_text = camera if isinstance(camera, str) else \
+            f"{_get(camera, 'name')} serial {_get(camera, 'serial')}" + \
+            (f" (replay {_get(camera, 'replay')})" if _get(camera, "replay") else "")
+        lines.append(f"{_get(agent, 'agent') or f'agent {i}'}: arm {arm_text}; camera {camera_text}")
+    return [_shown(line) for line in lines]
 
 
 @session_app.command("show")
@@ -190,6 +218,7 @@ def show(study: str = typer.Option(..., "--study"), participant: str = typer.Opt
     lines = [f"status: {status}" + (" (its process is gone: `deri session resume` finishes it)"
                                     if status != meta.get("status") else "")]
     lines += [f"{_shown(k, 80)}: {_shown(v)}" for k, v in meta.items() if k not in PANEL_LEFT_OUT]
+    lines += _record_lines(meta)
     console.print(Panel(Text("\n".join(lines)), title=Text(f"{meta['study']} / {meta['participant']}")))
     log = session.log()
     for number, problem in log.bad:
