@@ -17,8 +17,12 @@ A viewer that cannot start is one line (`notice`), never an error: the file is w
 from __future__ import annotations
 
 import os
+import re
 import socket
+import subprocess
 import sys
+import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +58,41 @@ def _has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
+def _start_viewer(port: int, wait_s: float = 10.0, settle_s: float = 1.5) -> str | None:
+    """Start the Rerun viewer on `port`, detached (it stays open after the run), its own lines kept off
+    the terminal; None once it listens and has kept running for `settle_s` (a display it cannot open
+    ends it within that), else what went wrong, from its last error line."""
+    log = tempfile.TemporaryFile()
+    try:
+        viewer = subprocess.Popen([_viewer_executable(), "--port", str(port), "--expect-data-soon"],
+                                  stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                                  env={**os.environ, "RERUN_APP_ONLY": "true"},  # as rerun's own spawn does
+                                  start_new_session=True)
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    deadline = time.monotonic() + wait_s
+    while viewer.poll() is None and not _listening(port) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    settled = time.monotonic() + settle_s
+    while viewer.poll() is None and time.monotonic() < settled:
+        time.sleep(0.1)
+    if viewer.poll() is not None:
+        log.seek(0)
+        lines = [line.strip() for line in log.read().decode("utf-8", "replace").splitlines() if line.strip()]
+        errors = [line for line in lines if "error" in line.lower()]
+        return "it exited: " + _last_words((errors or lines or ["no output"])[-1])
+    if not _listening(port):
+        return f"it did not listen on 127.0.0.1:{port} within {wait_s:.0f} s"
+    return None
+
+
+def _last_words(line: str, limit: int = 100) -> str:
+    """The end of a viewer's error line, without its escape codes and source locations."""
+    line = re.sub(r"\x1b\[[0-9;]*m", "", line)
+    line = line.split(": ")[-1] if ": " in line else line
+    return line if len(line) <= limit else line[:limit - 3] + "..."
+
+
 def _viewer_executable() -> str:
     """The `rerun` viewer that ships in the rerun-sdk wheel, next to this interpreter (a venv's bin/
     is not always on PATH, where rerun's spawn looks)."""
@@ -71,6 +110,8 @@ class RerunRecording:
         self.rrd = rrd
         self.notice: str | None = None  # the one line to show when --view could not get a viewer
         self.stream = rr.RecordingStream(name)
+        self._pinholes: dict[int, tuple] = {}  # per agent the intrinsics last logged: logged again only when they change
+        self._reach_classes: set[int] = set()  # agents whose r has its classes
         sinks = []
         if rrd is not None:
             try:
@@ -98,14 +139,9 @@ class RerunRecording:
             self.notice = (f"--view: no viewer can start here (no display, and none listening on "
                            f"127.0.0.1:{VIEWER_PORT}){kept}")
             return None
-        try:  # blocks until the viewer listens, or gives up after a few seconds
-            self.rr.spawn(port=VIEWER_PORT, connect=False, executable_path=_viewer_executable(),
-                          hide_welcome_screen=True, recording=self.stream)
-        except Exception as exc:  # rerun raises RuntimeError for a missing executable, OSError for a failed start
-            self.notice = f"--view: the Rerun viewer did not start ({str(exc).splitlines()[0]}){kept}"
-            return None
-        if not _listening(VIEWER_PORT):  # it started and died (a display it cannot open)
-            self.notice = f"--view: the Rerun viewer exited at start (is the display usable?){kept}"
+        problem = _start_viewer(VIEWER_PORT)
+        if problem is not None:
+            self.notice = f"--view: the Rerun viewer did not start ({problem}){kept}"
             return None
         return url
 
@@ -139,8 +175,11 @@ class RerunRecording:
         """One frame of agent `agent`'s camera (OpenCV axes: x right, y down, z forward) and its labels."""
         rr = self.rr
         path = f"world/agent_{agent}/camera"
-        self.stream.log(path, rr.Pinhole(image_from_camera=K, resolution=[rgb.shape[1], rgb.shape[0]],
-                                         camera_xyz=rr.ViewCoordinates.RDF))
+        key = (*np.asarray(K, dtype=float).ravel().tolist(), *rgb.shape[:2])
+        if self._pinholes.get(agent) != key:
+            self._pinholes[agent] = key
+            self.stream.log(path, rr.Pinhole(image_from_camera=K, resolution=[rgb.shape[1], rgb.shape[0]],
+                                             camera_xyz=rr.ViewCoordinates.RDF), static=True)
         self.stream.log(f"{path}/rgb", rr.Image(rgb, color_model="RGB").compress(jpeg_quality=85))
         depth_mm = np.clip(np.round(np.nan_to_num(depth_m) * 1000.0), 0, 65535).astype(np.uint16)
         self.stream.log(f"{path}/depth", rr.DepthImage(depth_mm, meter=1000.0))
@@ -157,7 +196,9 @@ class RerunRecording:
         self.stream.log(f"{path}/d", rr.DepthImage(np.asarray(d, dtype=np.float32), meter=1.0))
         self.stream.log(f"{path}/s", rr.SegmentationImage(np.asarray(s, dtype=np.uint8)))
         self.stream.log(f"{path}/r", rr.SegmentationImage(np.asarray(r, dtype=np.uint8)))
-        self.stream.log(f"{path}/r", rr.AnnotationContext(list(REACH_CLASSES)))
+        if agent not in self._reach_classes:
+            self._reach_classes.add(agent)
+            self.stream.log(f"{path}/r", rr.AnnotationContext(list(REACH_CLASSES)), static=True)
         self.stream.log(f"{path}/v", rr.Tensor(np.asarray(v, dtype=np.float32), dim_names=["row", "col"]))
         self.stream.log(f"{path}/p", rr.Image(_unit(p)))
         if grasp_probabilities is not None:
@@ -257,7 +298,9 @@ class RerunRecording:
     def close(self) -> None:
         """Flush everything to the sinks and finish the file (its footer)."""
         try:
-            self.stream.flush(timeout_sec=10.0)
+            self.stream.flush(timeout_sec=5.0)
+        except RuntimeError:  # a viewer that went away (its window closed): the file has what was logged
+            pass
         finally:
             self.stream.disconnect()
 
