@@ -106,3 +106,20 @@ def test_reads_versions_without_importing_the_libraries(tmp_path):
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+def test_build_version_is_the_release_with_the_commit_and_the_release_alone_outside_a_checkout(tmp_path):
+    """What a study session records as the code that ran; software_version (which checkpoints compare)
+    stays the release."""
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True, timeout=10)
+    ident = ["-c", "user.name=t", "-c", "user.email=t@t"]
+    (tmp_path / "tracked.txt").write_text("x\n")
+    subprocess.run(["git", *ident, "-C", str(tmp_path), "add", "tracked.txt"], check=True, timeout=10)
+    subprocess.run(["git", *ident, "-C", str(tmp_path), "commit", "-q", "-m", "x"], check=True, timeout=10)
+    copy = _load_copy(tmp_path)  # the copied module file is untracked: the tree is dirty
+    release = copy.software_version()
+    assert copy.build_version() == f"{release}+g{_git_head(tmp_path)[:12]}.dirty"
+    outside = tmp_path / "venv"
+    outside.mkdir()
+    (tmp_path / ".gitignore").write_text("venv/\n")
+    assert _load_copy(outside).build_version() == release
