@@ -17,7 +17,8 @@ from app.hardware.interfaces import ArmFault, MotionAborted, ProtectiveStop
 from app.hardware.motion_guard import PoseRefused
 
 from app.control.episode_observer import EpisodeObserver
-from app.control.igp import retreat
+from app.control.igp import no_status, retreat
+from app.control.operator import OPERATOR_DECLINED, OperatorControl, OperatorDeclined
 from app.perception.geometry import transform
 from app.perception.segmentation import ColourThresholds
 from app.perception.state import perceive
@@ -105,11 +106,13 @@ def run_episode(
     frames: Callable[[int], FrameSink] | None = None,
     box_may_be_unseen: bool = False,
     observer: EpisodeObserver | None = None,
+    operator: OperatorControl | None = None,
 ) -> EpisodeResult:
     """One episode; with `turns`, every robot action waits for the human partner's idle timeout.
     `frames(step)` gives where the frames seen after that step go (step 0: before the first).
     `box_may_be_unseen` (distant-acquisition): while a rope is seen, an unseen box does not end it.
-    `observer` is told each observation, decision, human event and step as it happens (the live view)."""
+    `observer` is told each observation, decision, human event and step as it happens (the live view).
+    `operator` (on the rig): the ready pose first, each step's plan drawn and asked, its status line."""
     watcher = observer or EpisodeObserver()
     sink = frames or (lambda step: None)
     thresholds = thresholds or ColourThresholds()
@@ -119,7 +122,12 @@ def run_episode(
             log.write({"type": event["type"], "episode_seed": seed, **event})
             watcher.human_event(event)
         turns.attach(human_event)
+    if operator is not None:
+        operator.attach(rig, log, seed)
+        operator.begin_episode(rig)  # every arm to its ready pose, from wherever it rests
     for i, agent in enumerate(rig.agents):  # arms start out of the cameras' view, but for one holding its rope's end
+        if operator is not None and not operator.moves:
+            break  # a plan-only run moves nothing
         if not agent.gripper.is_grasping():
             try:
                 with _watched(agent.arm, turns, i):
@@ -172,7 +180,21 @@ def run_episode(
             if (decision := policy.explain()) is not None:  # why there was none (DeRi-IGP: all predicted worse)
                 log.write({"type": "no-action", "episode_seed": seed, "step": result.steps + 1, "decision": decision})
             break
-        record = _execute(rig, action, settings, obs, result.steps + 1, turns, log, seed)
+        if operator is not None and (ended := operator.review(rig, obs, action, result.steps + 1)) is not None:
+            reason = ended  # plan only, or the operator said no: nothing of this step moved
+            break
+        try:
+            record = _execute(rig, action, settings, obs, result.steps + 1, turns, log, seed,
+                              operator.status(action.agent, rig.agents[action.agent].name) if operator else no_status)
+        except OperatorDeclined as exc:  # under --confirm motion: the arm is at rest where the last motion ended
+            rig.agents[action.agent].gripper.open()  # a rope it holds is let go
+            log.write({"type": "operator_declined", "episode_seed": seed, "step": result.steps + 1,
+                       "agent": action.agent, "time": rig.clock.now(), "message": str(exc)})
+            reason = OPERATOR_DECLINED
+            break
+        finally:
+            if operator is not None:
+                operator.step_done()
         result.steps += 1
         obs = observe(rig, settings, thresholds, sink(result.steps))
         box_after = _box_xy(rig, obs)
@@ -214,7 +236,7 @@ def run_episode(
 
 
 def _execute(rig: Rig, action: IGPAction, settings: Settings, obs: Observation, step: int,
-             turns: TurnTaking | None, log: EventLog, seed: int) -> StepRecord:
+             turns: TurnTaking | None, log: EventLog, seed: int, status=no_status) -> StepRecord:
     agent = rig.agents[action.agent]
     before = _box_xy(rig, obs)
     held_at = agent.arm.tcp_pose()[:3, 3]  # where a held rope end starts (DeRi-Bot's pulls)
@@ -225,7 +247,7 @@ def _execute(rig: Rig, action: IGPAction, settings: Settings, obs: Observation, 
     while True:
         try:
             with _watched(agent.arm, turns, action.agent):
-                grasped = execute_action(agent.arm, agent.gripper, rig.clock, action, settings).grasped
+                grasped = execute_action(agent.arm, agent.gripper, rig.clock, action, settings, status).grasped
         except MotionAborted:  # the human took over: let go of the rope, stay still, hand the turn back
             aborted = True
             agent.gripper.open()

@@ -11,28 +11,33 @@ from __future__ import annotations
 import numpy as np
 
 from app.hardware.interfaces import Arm, Clock, Gripper
-from app.control.igp import IGPResult, execute_igp, route
+from app.control.igp import IGPResult, Status, no_status, execute_igp, route
 from app.core.ur5e import tool_down_pose
 from app.policy.base import IGPAction
 from app.core.settings import Settings
 
 
-def execute_action(arm: Arm, gripper: Gripper, clock: Clock, action: IGPAction, settings: Settings) -> IGPResult:
+def execute_action(arm: Arm, gripper: Gripper, clock: Clock, action: IGPAction, settings: Settings,
+                   status: Status = no_status) -> IGPResult:
+    """`status` is told each phase as it starts (app/control/igp.py: Status)."""
     if action.grasp is None:
-        return execute_held_pull(arm, gripper, clock, action, settings)
-    return execute_igp(arm, gripper, clock, action, settings)
+        return execute_held_pull(arm, gripper, clock, action, settings, status)
+    return execute_igp(arm, gripper, clock, action, settings, status)
 
 
-def execute_held_pull(arm: Arm, gripper: Gripper, clock: Clock, action: IGPAction, settings: Settings) -> IGPResult:
+def execute_held_pull(arm: Arm, gripper: Gripper, clock: Clock, action: IGPAction, settings: Settings,
+                      status: Status = no_status) -> IGPResult:
     """Move the held rope end through the pull path. A leg that would leave the workspace stops at its
     edge: a held rope cannot be put down and taken up again, so a refused pose would end DeRi-Bot's
     episode for good. IGPResult.grasped: whether the gripper still holds the rope."""
     workspace = settings.workspace
-    for waypoint in action.pull_path:
+    status("pull", 0.0)
+    for k, waypoint in enumerate(action.pull_path):
         start = arm.tcp_pose()[:3, 3]
         goal = workspace.project(np.asarray(waypoint, dtype=float))
         for p in route(settings, start, goal):
             here = arm.tcp_pose()[:3, 3]
             arm.move_linear(tool_down_pose(workspace.clip_segment(here, p)), settings.pull_speed)
+        status("pull", (k + 1) / len(action.pull_path))
     clock.sleep(settings.settle_time)
     return IGPResult(gripper.is_grasping())

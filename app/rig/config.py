@@ -4,6 +4,7 @@ and overrides of the run's settings. configs/rig.example.toml shows every key.
     robot = "ur5e"
     camera = "d455"               # or "fake": the simulated camera on a MuJoCo world following the arms
     target_xy = [0.6, 0.0]        # where the box should go, world frame (m); real cameras only
+    ready_joints_deg = [-105.5, -90.2, 78.1, -77.9, -90.0, -15.5]  # every arm's ready pose (optional)
     [settings]                    # any field of app/core/settings.py Settings
     max_steps = 12
     [settings.workspace]          # any field of app/core/workspace.py Workspace
@@ -13,6 +14,7 @@ and overrides of the run's settings. configs/rig.example.toml shows every key.
     camera_serial = "215122251234"
     calibration = "calib/left.json"   # relative to this file (`deri calibrate` writes it)
     rope_length_m = 3.0           # its rope, from the box to the free end (optional)
+    ready_joints_deg = [...]      # this arm's ready pose, six joint angles in degrees (optional)
     [agents.limits]               # this arm's own caps: max_speed, max_acceleration, workspace
     max_speed = 0.25
 
@@ -34,17 +36,24 @@ from pathlib import Path
 from typing import Any, Callable
 
 
+import numpy as np
+
 from app.core import checks
 from app.core.errors import InvalidValue, UserError, one_line, shown
 from app.core.files import SMALL_FILE_BYTES, load_toml
 from app.rig.rig import AgentSpec, RigRequest, never_confirms
 from app.core.settings import Settings
+from app.core.ur5e import READY_Q_DEG
 from app.core.workspace import Workspace
+from app.hardware.ur5e import kinematics as ur5e
+from app.hardware.ur5e.arm import UR5eConfig
+from app.hardware.ur5e.pose import pose_to_matrix
 
 ROBOTS = ("ur5e",)
 CAMERAS = ("d455", "fake")
-TOP_KEYS = ("robot", "camera", "target_xy", "settings", "agents")
-AGENT_KEYS = ("name", "host", "camera_serial", "calibration", "record", "replay", "rope_length_m", "limits")
+TOP_KEYS = ("robot", "camera", "target_xy", "ready_joints_deg", "settings", "agents")
+AGENT_KEYS = ("name", "host", "camera_serial", "calibration", "record", "replay", "rope_length_m",
+              "ready_joints_deg", "limits")
 LIMIT_KEYS = ("max_speed", "max_acceleration", "workspace")
 
 
@@ -56,6 +65,9 @@ class RigConfig:
     target_xy: tuple[float, float] | None
     settings: Settings
     agents: tuple[AgentSpec, ...]
+    # Per agent, the joints (rad) of its ready pose: where every run on the rig first brings it by a
+    # joint move (app/control/operator.py); the file's ready_joints_deg, else the UR5e's READY_Q_DEG.
+    ready_q: tuple[tuple[float, ...], ...] = ()
 
 
 class _Where:
@@ -97,7 +109,39 @@ def load_rig_config(path: str | Path) -> RigConfig:
     asked = _workspace_keys(where, settings_table.get("workspace", {}), "settings.workspace")
     agents = tuple(_agent(where, i, a, settings, asked, path.parent) for i, a in enumerate(agents_raw))
     _distinct(where, agents)
-    return RigConfig(path, robot, camera, target, settings, agents)
+    ready = _ready(where, "ready_joints_deg", raw.get("ready_joints_deg"), settings.workspace, READY_Q)
+    ready_q = tuple(_ready(where, f"agents[{i}].ready_joints_deg", a.get("ready_joints_deg"),
+                           agents[i].workspace or settings.workspace, ready) for i, a in enumerate(agents_raw))
+    return RigConfig(path, robot, camera, target, settings, agents, ready_q)
+
+
+READY_Q = tuple(float(v) for v in np.radians(READY_Q_DEG))
+
+
+def _ready(where: _Where, key: str, value: Any, workspace: Workspace, default: tuple[float, ...]) -> tuple[float, ...]:
+    """A ready pose from the file: six joint angles in degrees (within +-360) that put the gripper's
+    TCP inside the workspace, with the tool pointing at the floor; `default` when not set."""
+    if value is None:
+        return default
+    degrees = _numbers(where, key, value, 6)
+    if any(abs(d) > 360 for d in degrees):
+        raise where.error(key, f"{shown(value)}: a UR5e joint turns at most +-360 deg")
+    q = np.radians(degrees)
+    T = ur5e.forward(q, pose_to_matrix(UR5eConfig.tcp_offset))
+    why = workspace.violation(T[:3, 3])
+    if why is not None:
+        raise where.error(key, f"puts the gripper's TCP at ({', '.join(f'{v:.3f}' for v in T[:3, 3])}) m, where {why}")
+    if T[2, 2] > -0.9:  # the tool's z axis in the base frame: about straight down, as every step begins
+        raise where.error(key, f"leaves the tool {np.degrees(np.arccos(np.clip(-T[2, 2], -1, 1))):.0f} deg from "
+                               "pointing at the floor: a ready pose has the tool pointing down")
+    return tuple(float(v) for v in q)
+
+
+def ready_joints(config: RigConfig | None, n_agents: int) -> list[np.ndarray]:
+    """Each agent's ready pose (rad): the rig config's, or the UR5e's READY_Q_DEG."""
+    if config is not None and len(config.ready_q) == n_agents:
+        return [np.array(q) for q in config.ready_q]
+    return [np.array(READY_Q) for _ in range(n_agents)]
 
 
 def _choice(where: _Where, raw: dict, key: str, allowed: tuple[str, ...]) -> str | None:
