@@ -51,8 +51,32 @@ def keys_paused() -> Iterator[None]:
         yield
 
 
+class _PausingStdin:
+    """sys.stdin while a key signal watches it: a line read by anyone (an operator's question, input())
+    is read with the signal paused and the terminal in its own line mode."""
+
+    def __init__(self, stdin, signal: "KeySignal"):
+        self._stdin, self._signal = stdin, signal
+
+    def readline(self, *args):
+        with self._signal.paused():
+            return self._stdin.readline(*args)
+
+    def read(self, *args):
+        with self._signal.paused():
+            return self._stdin.read(*args)
+
+    def __iter__(self):
+        return iter(self.readline, "")
+
+    def __getattr__(self, name):
+        return getattr(self._stdin, name)
+
+
 class KeySignal:
-    """Any key pressed in the terminal (or bytes written to `stream`) signals human activity."""
+    """Any key pressed in the terminal (or bytes written to `stream`) signals human activity. Watching
+    the process's stdin, it puts a stand-in there for as long as it watches, so that code reading a
+    line from sys.stdin pauses it meanwhile."""
 
     def __init__(self, stream=None):
         self.stream = stream if stream is not None else sys.stdin
@@ -63,6 +87,7 @@ class KeySignal:
         self._fd: int | None = None
         self._saved = None  # the terminal's own mode, while it is in cbreak mode
         self._thread: threading.Thread | None = None
+        self._own_stdin = None  # sys.stdin as it was, while a stand-in is there
         self.presses = 0
 
     def start(self) -> "KeySignal":
@@ -71,6 +96,9 @@ class KeySignal:
                 self._fd = self.stream.fileno()
             except (AttributeError, OSError, ValueError):
                 return self  # nothing to read (stdin replaced by an object without a file): no presses
+            if self.stream is sys.stdin:
+                self._own_stdin = sys.stdin
+                sys.stdin = _PausingStdin(sys.stdin, self)
             self._thread = threading.Thread(target=self._watch, name="key-signal", daemon=True)
             self._thread.start()
             _WATCHING.add(self)
@@ -142,6 +170,9 @@ class KeySignal:
 
     def stop(self) -> None:
         _WATCHING.discard(self)
+        if self._own_stdin is not None and isinstance(sys.stdin, _PausingStdin) and sys.stdin._signal is self:
+            sys.stdin = self._own_stdin
+        self._own_stdin = None
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=1.0)

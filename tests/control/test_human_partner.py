@@ -59,6 +59,34 @@ def test_a_key_on_a_terminal_counts_without_enter_and_the_terminal_is_given_back
     os.close(master)
 
 
+def test_a_line_read_from_stdin_while_keys_are_watched_is_the_readers_not_a_key_press(monkeypatch):
+    import sys
+    import threading
+
+    read_end, write_end = os.pipe()
+    with os.fdopen(read_end, "r") as pipe:
+        monkeypatch.setattr(sys, "stdin", pipe)
+        signal = KeySignal().start()  # the process's stdin, as deri run --human keys watches it
+        answers = []
+        question = threading.Thread(target=lambda: answers.append(sys.stdin.readline()))  # e.g. --confirm's y/n
+        question.start()
+        for _ in range(100):
+            if signal._paused:
+                break
+            time.sleep(0.02)
+        os.write(write_end, b"y\n")
+        question.join(5)
+        assert answers == ["y\n"] and not signal.take()
+        os.write(write_end, b"k")
+        for _ in range(100):
+            if signal._pending.wait(0.05):
+                break
+        assert signal.take()  # watched again once the line was read
+        signal.stop()
+        assert sys.stdin is pipe  # given back
+    os.close(write_end)
+
+
 def test_the_simulated_human_appearing_mid_motion_stops_the_real_arm_and_is_logged(robot):
     settings = Settings()
     request = RigRequest(fake=False, robot="ur5e", camera="fake", n_agents=1, agents=(AgentSpec("agent0", robot.host),),
