@@ -159,7 +159,8 @@ def audit_following_episode(seed: int, behaviour: str, settings: Settings, timeo
         logged_stops=sum(e["type"] == "human_stop" for e in events),
         logged_waits=sum(e["type"] == "turn_wait" for e in events),
         started_while_active=started_active, early_starts=sum(g < timeout - 1e-6 for g in gaps),
-        late_stops=sum(s > allowance for s in stops), started_in_view=started_in_view, min_gap_after_human_s=min(gaps) if gaps else float("nan"),
+        late_stops=sum(s > allowance for s in stops), started_in_view=started_in_view,
+        min_gap_after_human_s=min(gaps) if gaps else float("nan"),
         max_stop_s=max(stops) if stops else float("nan"), stop_allowance_s=allowance,
         detection_lead_s=leads[len(leads) // 2] if leads else float("nan"), wall_s=wall,
     )

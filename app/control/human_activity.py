@@ -20,9 +20,9 @@ import termios
 import threading
 import tty
 import weakref
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
-from typing import Callable, Iterator, Sequence
 
 import cv2
 import numpy as np
@@ -39,7 +39,7 @@ class ActivityReading:
     reasons: tuple[str, ...]
 
 
-_WATCHING: "weakref.WeakSet[KeySignal]" = weakref.WeakSet()  # the key signals started and not stopped
+_WATCHING: weakref.WeakSet[KeySignal] = weakref.WeakSet()  # the key signals started and not stopped
 
 
 @contextmanager
@@ -55,7 +55,7 @@ class _PausingStdin:
     """sys.stdin while a key signal watches it: a line read by anyone (an operator's question, input())
     is read with the signal paused and the terminal in its own line mode."""
 
-    def __init__(self, stdin, signal: "KeySignal"):
+    def __init__(self, stdin, signal: KeySignal):
         self._stdin, self._signal = stdin, signal
 
     def readline(self, *args):
@@ -90,7 +90,7 @@ class KeySignal:
         self._own_stdin = None  # sys.stdin as it was, while a stand-in is there
         self.presses = 0
 
-    def start(self) -> "KeySignal":
+    def start(self) -> KeySignal:
         if self._thread is None:
             try:
                 self._fd = self.stream.fileno()

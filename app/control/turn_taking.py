@@ -12,9 +12,9 @@ does not give its value.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Callable, Iterator
 
 from app.control.human_activity import ActivityDetector, KeySignal
 from app.core.errors import UserError
@@ -63,12 +63,13 @@ class TurnTaking:
             self._current[1] = now
             self._current[2].extend(r for r in reasons if r not in self._current[2])
 
-    def _ended(self, now: float, record: TurnRecord | None) -> None:
+    def _ended(self, now: float, record: TurnRecord | None, ongoing: bool = False) -> None:
         if self._current is None:
             return
         start, _, reasons = self._current
         self._current = None
-        self.log({"type": "human", "start": start, "end": now, "reasons": reasons})
+        event = {"type": "human", "start": start, "end": now, "reasons": reasons}
+        self.log({**event, "ongoing": True} if ongoing else event)
         if record is not None:
             record.activity.append((start, now, tuple(reasons)))
 
@@ -130,9 +131,9 @@ class TurnTaking:
             raise
 
     def finish(self) -> None:
-        """The episode ends: a human action still in progress is logged, ending when it was last seen."""
+        """The episode ends: a human action still in progress is logged (ongoing), ending when it was last seen."""
         if self._current is not None:
-            self._ended(self._current[1], None)
+            self._ended(self._current[1], None, ongoing=True)
 
 
 def turn_taking_for(rig: Rig, request: RigRequest, human_timeout: float) -> TurnTaking | None:

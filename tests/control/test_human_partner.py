@@ -12,14 +12,14 @@ import time
 import numpy as np
 import pytest
 
+from app.control.human_activity import KeySignal
+from app.control.turn_taking import turn_taking_for
 from app.core.errors import UserError
 from app.core.settings import Settings
 from app.core.ur5e import tool_down_pose
 from app.hardware.interfaces import MotionAborted
 from app.rig.devices import open_episode
 from app.rig.rig import AgentSpec, RigRequest
-from app.control.human_activity import KeySignal
-from app.control.turn_taking import turn_taking_for
 from sim_fakes.ur_controller_process import EmulatorProcess
 from tests.rig.test_run_hardware import DERI, calibration_file, d455_config, error_lines, finish, start_deri
 
@@ -145,7 +145,7 @@ def test_a_key_pressed_mid_motion_stops_the_arm_and_is_logged(robot, tmp_path):
         assert moved == 3, "the arm never moved"
     finally:
         os.close(write_end)  # then the end of input: no more presses
-    code, out, err = finish(proc)
+    code, _, err = finish(proc)
     assert code == 0, err
     events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
     [stop] = [e for e in events if e["type"] == "human_stop"]
@@ -160,7 +160,7 @@ def test_a_key_pressed_mid_motion_stops_the_arm_and_is_logged(robot, tmp_path):
 
 def test_human_camera_without_a_calibrated_glove_is_one_line(tmp_path):
     calibration_file(tmp_path / "left.json", "000000000001")
-    code, out, err = finish(start_deri("run", "--config", d455_config(tmp_path, ""), "--human", "camera",
+    code, _, err = finish(start_deri("run", "--config", d455_config(tmp_path, ""), "--human", "camera",
                                        "--out", tmp_path / "run"), timeout=60)
     assert code == 1
     [line] = error_lines(err)
@@ -174,7 +174,7 @@ def test_human_camera_with_the_watching_camera_absent_is_one_line(tmp_path):
     record = files.read_record(path)
     record["glove"] = {"range": {"hue": [100, 125], "sat_min": 120, "val_min": 50}}
     files.write_record(path, record)
-    code, out, err = finish(start_deri("run", "--config", d455_config(tmp_path, ""), "--human", "camera+keys",
+    code, _, err = finish(start_deri("run", "--config", d455_config(tmp_path, ""), "--human", "camera+keys",
                                        "--out", tmp_path / "run"), timeout=60)
     assert code == 1
     [line] = error_lines(err)
@@ -186,19 +186,20 @@ def test_human_camera_with_the_watching_camera_absent_is_one_line(tmp_path):
     (["--robot", "ur5e", "--host", "127.0.0.247", "--camera", "fake", "--human", "sim"], "add --fake"),
 ])
 def test_a_partner_mode_for_the_other_world_is_one_line(args, words, tmp_path):
-    code, out, err = finish(start_deri("run", *args, "--out", tmp_path), timeout=60)
+    code, _, err = finish(start_deri("run", *args, "--out", tmp_path), timeout=60)
     assert code != 0
     [line] = error_lines(err)
     assert words in line
 
 
 def test_the_glove_step_fits_a_range_that_sees_the_glove_and_not_the_scene(tmp_path):
+    from rich.console import Console
+
     from app.perception.segmentation import ColourThresholds, HSVRange, hand_mask
     from calibration import files
     from calibration.colours import GLOVE_FALSE_SHARE, fit_glove
-    from calibration.wizard import Wizard, WizardIO
     from calibration.devices import open_fake_devices
-    from rich.console import Console
+    from calibration.wizard import Wizard, WizardIO
 
     settings = Settings()
     devices = open_fake_devices(2, 4, settings, lambda text: None)
