@@ -46,7 +46,8 @@ def rows(rrd: Path) -> dict[str, list[dict]]:
         timelines = [n for n in ("step", "episode", "episode_step", "clock") if n in names]
         data = [n for n in names if ":" in n]
         for i in range(batch.num_rows):
-            row = {n: batch.column(n)[i].as_py() for n in timelines}
+            row = {n: batch.column(n)[i].value if n == "clock" else batch.column(n)[i].as_py()  # clock: ns
+                   for n in timelines}
             row["components"] = {n for n in data if batch.column(n)[i].is_valid}
             if "LineStrips3D:strips" in row["components"]:
                 row["strips"] = len(batch.column("LineStrips3D:strips")[i].as_py())
@@ -189,3 +190,18 @@ def test_a_study_session_saves_its_view_beside_its_log_with_the_human_partner(tm
     assert human and activity == [1.0, 0.0] * len(human)  # each human action, from its start to its end
     waits = [e for e in log if e["type"] == "turn_wait"]
     assert len(logged.get("/human/robots_waiting", [])) == 2 * len(waits) and waits
+
+
+def test_a_run_on_the_emulated_ur5e_under_the_simulated_camera_saves_its_view(tmp_path):
+    from sim_fakes.ur_controller_process import EmulatorProcess
+
+    rrd = tmp_path / "rig.rrd"
+    with EmulatorProcess(robotiq=True) as robot:  # the real ur-rtde and Robotiq clients against the emulator
+        result = deri("run", "--robot", "ur5e", "--host", robot.host, "--camera", "fake", "--seed", 5,
+                      "--max-steps", 2, "--out", tmp_path / "run", "--rrd", rrd)
+    assert result.returncode == 0, result.stderr
+    logged = rows(rrd)
+    steps = Counter((e["episode_seed"], e["step"]) for e in events(tmp_path / "run") if e["type"] == "step")
+    assert steps and by_step(logged["/world/chosen_pull"], "LineStrips3D:strips") == steps
+    assert any("EncodedImage:blob" in r["components"] for r in logged["/world/agent_0/camera/rgb"])
+    assert any(r["components"] - {"AnnotationContext:context"} for r in logged["/agent_0/maps/p"])
