@@ -7,6 +7,7 @@ from typing import Optional
 
 import typer
 
+from app.cli.cluster_option import cluster_option, cluster_or_none
 from app.core.errors import UserError
 from app.core.settings import PROTOCOLS
 from app.policy.additions import ADDITIONS
@@ -36,6 +37,11 @@ def eval_command(
     protocol: str = typer.Option("paper", "--protocol",
                                  help=f"Episode rules for every method: {' or '.join(PROTOCOLS)} (paper: Section "
                                       "V-C, no method stops early; settle: any may end inside the success distance)."),
+    shift: Optional[str] = typer.Option(None, "--shift", metavar="NAME=VALUE[,NAME=VALUE]",
+                                        help="A reality-gap shift of the fake world in every episode, e.g. "
+                                             "box-mass=2 or camera-offset-mm=5,camera-tilt-deg=0.5; a wrong name "
+                                             "lists them all (docs/results.md, Reality-gap sweep)."),
+    cluster: Optional[str] = cluster_option(),
 ) -> None:
     """Evaluate methods side by side on the same episodes of a task; resumes from finished episodes."""
     from app.cli.common import console, prepare_out
@@ -44,16 +50,31 @@ def eval_command(
     from app.policy.registry import DEFAULT_MODELS, check_protocol, parse_methods
     from app.evaluation.tasks import get_task
 
+    if shift is not None and not fake:
+        raise UserError("--shift changes the fake world: add --fake")
     if not fake:
         raise UserError("deri eval runs in the fake world only: add --fake")
     get_task(task)  # an unknown name fails before anything is written
+    shifted, shift_label = parse_shift(shift)
     check_protocol(protocol)
     chosen = parse_methods(methods, fake=True)
     for method in chosen:  # a switch a listed method cannot take fails before anything is written
         method.additions_for(with_, without, protocol)
     out = prepare_out(out)
-    summary = evaluate(task, chosen, episodes, seed, workers, out, console, models or DEFAULT_MODELS, episode_plots,
-                       sample_variance, protocol, with_, without)
+    with cluster_or_none(cluster, workers) as on:
+        summary = evaluate(task, chosen, episodes, seed, workers, out, console, models or DEFAULT_MODELS,
+                           episode_plots, sample_variance, protocol, with_, without, shifted, shift_label, on)
     console.print(results_table(summary))
     console.print(f"wrote {out / 'eval.json'}, {out / 'eval.md'}, {out / 'eval_success.png'}, "
                   f"{out / 'eval_offsets.png'} and episodes/ (one record per episode)")
+
+
+def parse_shift(text: str | None) -> tuple[tuple[tuple[str, float], ...], str]:
+    """--shift's (name, value) pairs and its label as the fake world's shifts define them; ((), "") for none."""
+    if text is None:
+        return (), ""
+    from app.rig.devices import simulated
+
+    shifts = simulated("reality-gap-shifts")()
+    parsed = shifts.parse(text)
+    return parsed, shifts.label(parsed)

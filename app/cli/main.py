@@ -20,6 +20,7 @@ from app.cli.maps import maps
 from app.cli.perception import perception_eval
 from app.cli.run import run
 from app.cli.session import session_app
+from app.cli.sweep import sweep_command
 from app.cli.train import export_onnx, train  # torch loads only inside the commands
 from app.core.errors import Fault, UserError
 
@@ -37,6 +38,7 @@ app.add_typer(hw_app, name="hw")
 app.command("sim-controller")(sim_controller)
 app.add_typer(session_app, name="session")
 app.command("eval")(eval_command)
+app.command("sweep")(sweep_command)
 app.command("maps")(maps)
 app.command("perception-eval")(perception_eval)
 app.command("train")(train)

@@ -3,8 +3,10 @@
 Episode i of a task has seed `seed + i` for every method, so every method meets the same boxes, ropes,
 agents and targets. Episodes run in worker processes (spawned: MuJoCo and torch do not survive a
 fork); each finished episode is written to `episodes/<method>/episode_<seed>.json` at once, and a
-later run with the same task, settings, checkpoints and code reuses those files, so a cut-short
-evaluation resumes.
+later run with the same task, settings, checkpoints, code and shift reuses those files, so a
+cut-short evaluation resumes. A reality-gap shift (`--shift`, defined in sim_fakes/shifts.py) applies
+to every episode; `deri sweep` (app/evaluation/sweep.py) plans one evaluation per shift and runs them
+in one pool.
 """
 
 from __future__ import annotations
@@ -16,8 +18,9 @@ import os
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import Callable
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -49,6 +52,8 @@ class EpisodeJob:
     settings: Settings  # the task's, with the run's options (the sample variance, the protocol)
     additions: tuple[str, ...] = ()  # a learned method's additions (app/policy/additions.py)
     key: str = ""  # what the method is recorded under: its name with its switches ("deri-igp-gip --without settle")
+    shift: tuple[tuple[str, float], ...] = ()  # the reality-gap shift of every episode (sim_fakes/shifts.py)
+    shift_label: str = ""  # the shift as --shift writes it; "" for none
 
 
 def episode_seeds(first_seed: int, episodes: int) -> list[tuple[int, int]]:
@@ -62,9 +67,9 @@ CODE_FOLDERS = ("app", "sim_fakes", "calibration")
 
 
 def config_hash(task: Task, settings: Settings, method: Method, models_dir: Path, code: str | None = None,
-                additions: frozenset[str] = frozenset()) -> str:
+                additions: frozenset[str] = frozenset(), shift: tuple[tuple[str, float], ...] = ()) -> str:
     return content_hash({"task": asdict(task), "settings": asdict(settings), "method": method.name,
-                         "additions": sorted(additions),
+                         "additions": sorted(additions), "shift": [list(pair) for pair in shift],
                          "models": models_fingerprint(models_dir) if method.learned else None,
                          "code": code if code is not None else code_fingerprint()})
 
@@ -108,9 +113,10 @@ def run_job(job: EpisodeJob) -> dict:
                                        frozenset(job.additions) if method.learned else None)
     folder = Path(job.folder)
     request = RigRequest(fake=True, n_agents=task.n_agents, task=task.name, episode_index=job.index,
-                         rope_attached=method.rope_attached)
+                         rope_attached=method.rope_attached, shift=job.shift)
     start = time.monotonic()
-    record = {"method": key, "task": job.task, "index": job.index, "seed": job.seed, "config": job.config}
+    record = {"method": key, "task": job.task, "index": job.index, "seed": job.seed, "config": job.config,
+              "shift": job.shift_label}
     events = folder / f"events_{job.seed:05d}.jsonl"
     events.unlink(missing_ok=True)  # an episode cut short before starts afresh
     try:
@@ -147,15 +153,41 @@ def _finished(folder: Path, seed: int, config: str) -> dict | None:
     return record if record.get("config") == config else None
 
 
-def evaluate(task_name: str, methods: list[Method], episodes: int, first_seed: int, workers: int, out: Path,
-             console: Console, models_dir: Path = DEFAULT_MODELS, plot_episodes: bool = True,
-             sample_variance_m2: float = Settings.sample_variance_m2, protocol: str = "paper",
-             with_: str | None = None, without: str | None = None) -> dict:
-    """Run every method on the same episodes under `protocol`, each learned one of ours with --with /
-    --without applied (a method that takes no switch refuses them in one line); write eval.json,
-    eval.md and the plots into `out`."""
-    from app.reporting.eval_report import write_report
+@dataclass
+class Plan:
+    """One evaluation before it runs: its episodes, the ones finished earlier and the jobs left."""
 
+    task: Task
+    methods: list[Method]
+    settings: Settings
+    seeds: list[tuple[int, int]]
+    first_seed: int
+    keys: dict[str, str]  # method name -> what it is recorded under
+    additions: dict[str, frozenset[str]]
+    protocol: str
+    shift: tuple[tuple[str, float], ...] = ()
+    shift_label: str = ""
+    records: dict[str, dict[int, dict]] = field(default_factory=dict)  # key -> seed -> record
+    jobs: list[EpisodeJob] = field(default_factory=list)
+
+    def file(self, record: dict) -> str:
+        """Keep a finished episode's record; the method key it counts for."""
+        self.records[record["method"]][record["seed"]] = record
+        return record["method"]
+
+    def summary(self, workers: int) -> dict:
+        return _summary(self.task, self.methods, self.records, self.seeds, self.first_seed, workers, self.keys,
+                        self.additions, self.protocol, self.shift_label)
+
+
+def plan(task_name: str, methods: list[Method], episodes: int, first_seed: int, out: Path,
+         models_dir: Path = DEFAULT_MODELS, plot_episodes: bool = True,
+         sample_variance_m2: float = Settings.sample_variance_m2, protocol: str = "paper",
+         with_: str | None = None, without: str | None = None, shift: tuple[tuple[str, float], ...] = (),
+         shift_label: str = "", code: str | None = None) -> Plan:
+    """The episodes of every method on one task under `protocol` and `shift`, each learned one of ours
+    with --with / --without applied (a method that takes no switch refuses them in one line): the
+    records in `out` of an earlier run with the same configuration, and the jobs still to run."""
     if episodes > MAX_EPISODES:  # a typo, not a plan: the seeds and jobs alone would not fit in memory
         raise UserError(f"--episodes {episodes} is more than the {MAX_EPISODES} an evaluation may have")
     task = get_task(task_name)
@@ -166,11 +198,11 @@ def evaluate(task_name: str, methods: list[Method], episodes: int, first_seed: i
         if method.learned:
             method.policy(settings, models_dir, additions[method.name])
     seeds = episode_seeds(first_seed, episodes)
-    records: dict[str, dict[int, dict]] = {keys[m.name]: {} for m in methods}
-    code = code_fingerprint()
-    configs = {m.name: config_hash(task, settings, m, models_dir, code, additions[m.name])
+    code = code if code is not None else code_fingerprint()
+    configs = {m.name: config_hash(task, settings, m, models_dir, code, additions[m.name], shift)
                for m in methods}  # hashes files once
-    jobs = []
+    result = Plan(task, methods, settings, seeds, first_seed, keys, additions, protocol, shift, shift_label,
+                  records={keys[m.name]: {} for m in methods})
     for index, seed in seeds:  # episode by episode across methods: partial results stay comparable
         for method in methods:
             key = keys[method.name]
@@ -179,38 +211,68 @@ def evaluate(task_name: str, methods: list[Method], episodes: int, first_seed: i
             config = configs[method.name]
             earlier = _finished(folder, seed, config)
             if earlier is not None:
-                records[key][seed] = earlier
+                result.records[key][seed] = earlier
             else:
-                jobs.append(EpisodeJob(method.name, task.name, index, seed, str(folder), config, str(models_dir),
-                                       plot_episodes, settings, tuple(sorted(additions[method.name])), key))
-    reused = sum(len(r) for r in records.values())
-    console.print(f"[bold]deri eval[/] {task.name}: {', '.join(keys.values())}; {episodes} episode(s) "
-                  f"from seed {first_seed}, {workers} worker(s); output in {out}"
-                  + (f"; {reused} finished episode(s) reused" if reused else "") + f"; protocol {protocol}")
+                result.jobs.append(EpisodeJob(method.name, task.name, index, seed, str(folder), config,
+                                              str(models_dir), plot_episodes, settings,
+                                              tuple(sorted(additions[method.name])), key, shift, shift_label))
+    return result
+
+
+def evaluate(task_name: str, methods: list[Method], episodes: int, first_seed: int, workers: int, out: Path,
+             console: Console, models_dir: Path = DEFAULT_MODELS, plot_episodes: bool = True,
+             sample_variance_m2: float = Settings.sample_variance_m2, protocol: str = "paper",
+             with_: str | None = None, without: str | None = None,
+             shift: tuple[tuple[str, float], ...] = (), shift_label: str = "", cluster=None) -> dict:
+    """Run every method on the same episodes under `protocol` (and the reality-gap `shift`, if any),
+    each learned one of ours with --with / --without applied, in `workers` processes or as tasks of a
+    connected `cluster` (app/core/cluster.py); write eval.json, eval.md and the plots into `out`."""
+    from app.reporting.eval_report import write_report
+
+    p = plan(task_name, methods, episodes, first_seed, out, models_dir, plot_episodes, sample_variance_m2,
+             protocol, with_, without, shift, shift_label)
+    reused = sum(len(r) for r in p.records.values())
+    console.print(f"[bold]deri eval[/] {p.task.name}: {', '.join(p.keys.values())}; {episodes} episode(s) "
+                  f"from seed {first_seed}, {cluster.header() if cluster else f'{workers} worker(s)'}; output in {out}"
+                  + (f"; {reused} finished episode(s) reused" if reused else "") + f"; protocol {protocol}"
+                  + (f"; shift {shift_label}" if shift_label else ""))
     try:
-        _run_jobs(jobs, workers, records, list(keys.values()), episodes, console)
+        run_jobs(p.jobs, workers, {k: list(r.values()) for k, r in p.records.items()},
+                 {k: episodes for k in p.records}, p.file, console, cluster)
     finally:  # what finished is reported, also when the run is cut short
-        summary = _summary(task, methods, records, seeds, first_seed, workers, keys, additions, protocol)
-        if any(records.values()):
-            write_json(out / "eval.json", {**summary, "provenance": provenance()})
+        summary = p.summary(workers)
+        if any(p.records.values()):
+            where = {"cluster": cluster.metadata(), "provenance": cluster.provenance()} if cluster else {}
+            write_json(out / "eval.json", {**summary, "provenance": provenance(), **where})
             write_report(summary, out)
     return summary
 
 
-def _run_jobs(jobs: list[EpisodeJob], workers: int, records: dict[str, dict[int, dict]], methods: list[str],
-              episodes: int, console: Console) -> None:
+def run_jobs(jobs: list[EpisodeJob], workers: int, finished: dict[str, list[dict]], totals: dict[str, int],
+             file: Callable[[dict], str], console: Console, cluster=None) -> None:
+    """Run the jobs, `workers` at a time (or as tasks of `cluster`), with a progress bar per name of
+    `totals` (the episodes it counts, `finished` of them done already); `file(record)` keeps each
+    finished episode and names its bar."""
+    done_so_far = {name: list(records) for name, records in finished.items()}
     with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), console=console) as progress:
-        bars = {m: progress.add_task(_bar_text(m, records[m]), total=episodes,
-                                     completed=len(records[m])) for m in methods}
+        bars = {name: progress.add_task(_bar_text(name, done_so_far[name]), total=total,
+                                        completed=len(done_so_far[name])) for name, total in totals.items()}
 
         def done(record: dict) -> None:
-            records[record["method"]][record["seed"]] = record
-            progress.update(bars[record["method"]], advance=1,
-                            description=_bar_text(record["method"], records[record["method"]]))
+            name = file(record)
+            done_so_far[name].append(record)
+            progress.update(bars[name], advance=1, description=_bar_text(name, done_so_far[name]))
             if str(record["reason"]).startswith("error"):
-                progress.console.print(f"[red]{record['method']} episode {record['seed']}: {record['reason']}[/]")
+                where = f" ({record['shift']})" if record.get("shift") else ""
+                progress.console.print(f"{record['method']}{where} episode {record['seed']}: {record['reason']}",
+                                       style="red", markup=False, highlight=False)
 
+        if cluster is not None:
+            from app.evaluation.on_cluster import run_episodes_on
+
+            run_episodes_on(cluster, jobs, done)
+            return
         if workers <= 1:
             _init_worker()
             for job in jobs:
@@ -221,8 +283,8 @@ def _run_jobs(jobs: list[EpisodeJob], workers: int, records: dict[str, dict[int,
             pending: set[Future] = {pool.submit(run_job, job) for job in jobs}
             try:
                 while pending:
-                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for future in finished:
+                    finished_now, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for future in finished_now:
                         done(future.result())
             except BaseException:
                 for future in pending:
@@ -230,13 +292,14 @@ def _run_jobs(jobs: list[EpisodeJob], workers: int, records: dict[str, dict[int,
                 raise
 
 
-def _bar_text(method: str, records: dict[int, dict]) -> str:
-    wins = sum(1 for r in records.values() if r["success"])
+def _bar_text(method: str, records: list[dict]) -> str:
+    wins = sum(1 for r in records if r["success"])
     return f"{method:<14} {wins}/{len(records)} successes"
 
 
 def _summary(task: Task, methods: list[Method], records: dict[str, dict[int, dict]], seeds, first_seed: int,
-             workers: int, keys: dict[str, str], additions: dict[str, frozenset[str]], protocol: str) -> dict:
+             workers: int, keys: dict[str, str], additions: dict[str, frozenset[str]], protocol: str,
+             shift_label: str = "") -> dict:
     from app.policy.additions import ADDITIONS
 
     per_method = {}
@@ -252,6 +315,7 @@ def _summary(task: Task, methods: list[Method], records: dict[str, dict[int, dic
         summary["additions"] = [n for n in ADDITIONS if n in additions[method.name]] if method.learned else []
         per_method[key] = summary
     return add_intervals({"task": task.name, "task_summary": task.summary, "protocol": protocol,
+                          **({"shift": shift_label} if shift_label else {}),
                           "episodes_requested": len(seeds),
                           "first_seed": first_seed, "seeds": [s for _, s in seeds], "workers": workers,
                           "stop_distance": task.stop_distance, "success_distance": task.success_distance,

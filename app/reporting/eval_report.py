@@ -91,7 +91,7 @@ def _paper_row(task: str, method: str) -> list[str] | None:
 
 
 def results_table(summary: dict) -> Table:
-    table = Table(title=f"{summary['task']}, protocol {summary.get('protocol', 'paper')}: "
+    table = Table(title=f"{summary['task']}, protocol {summary.get('protocol', 'paper')}{_shifted(summary)}: "
                         f"{summary['episodes_requested']} episode(s) from seed "
                         f"{summary['first_seed']}; SO, FO, SC over successes (mean ± std)")
     for col in ("method", "SR", "SR 95% CI", "vs first (pts, 95% CI)", "SO (m)", "FO (m)", "SC (steps)", "paper SR"):
@@ -102,9 +102,14 @@ def results_table(summary: dict) -> Table:
     return table
 
 
+def _shifted(summary: dict) -> str:
+    """The reality-gap shift every episode ran under (sim_fakes/shifts.py), when there was one."""
+    return f", shift {summary['shift']}" if summary.get("shift") else ""
+
+
 def _markdown(summary: dict) -> str:
     source = PAPER.get(summary["task"], ("-", {}))[0]
-    lines = [f"# deri eval: {summary['task']}, protocol {summary.get('protocol', 'paper')}", "",
+    lines = [f"# deri eval: {summary['task']}, protocol {summary.get('protocol', 'paper')}{_shifted(summary)}", "",
              f"{summary['task_summary']}. Protocol {summary.get('protocol', 'paper')} "
              f"({PROTOCOL_TEXT.get(summary.get('protocol', 'paper'), '')}). "
              f"{summary['episodes_requested']} episode(s), seeds "
