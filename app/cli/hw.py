@@ -237,4 +237,5 @@ def _joints_flag(text: str, flag: str) -> np.ndarray:
 
 from app.cli.hw_cameras import cameras  # noqa: E402 - pyrealsense2 loads only inside the command
 
-hw_app.command("cameras", help="List connected RealSense cameras: serial, firmware, USB type.")(cameras)
+hw_app.command("cameras", help="List connected RealSense cameras: serial, firmware, USB type; with --test, "
+                              "each one's frame rate and depth fill.")(cameras)

@@ -18,10 +18,10 @@ the end of input ends the run with one line (NoAnswer): nothing more moves.
 
 from __future__ import annotations
 
-from contextlib import ExitStack, contextmanager, nullcontext
+from contextlib import nullcontext
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable, ContextManager, Iterator
+from typing import Callable, ContextManager
 
 import numpy as np
 
@@ -76,7 +76,6 @@ class OperatorControl:
         self.ready_q = ready_q or []
         self.plans = plans
         self.display = StepDisplay()
-        self._pauses: list[Callable[[], ContextManager]] = []  # e.g. the key signal's, while a question waits
         self._log: EventLog | None = None
         self._seed = 0
         self._step = 0
@@ -88,17 +87,10 @@ class OperatorControl:
         return not self.plan_only
 
     # --- questions ---------------------------------------------------------------------------------
-    def pause_with(self, pauses: list[Callable[[], ContextManager]]) -> None:
-        """Enter each `pause()` while a question waits (this episode's key signal lets go of the terminal)."""
-        self._pauses = list(pauses)
-
-    @contextmanager
-    def _asking(self) -> Iterator[None]:
-        with ExitStack() as stack:
-            stack.enter_context(self.display.paused())
-            for pause in self._pauses:
-                stack.enter_context(pause())
-            yield
+    def _asking(self) -> ContextManager:
+        """The status display out of the way while a question waits (a human partner's key signal lets go
+        of the terminal by itself while anything reads a line from stdin: app/control/human_activity.py)."""
+        return self.display.paused()
 
     def yes_no(self, question: str, what: str, ended: str) -> bool:
         """Ask until the answer is y or n; the end of input is NoAnswer naming `what` was asked and

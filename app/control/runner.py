@@ -193,9 +193,6 @@ def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds:
                     # a plan-only run moves nothing, so it has no turns to take
                     turns = None if operator is not None and operator.plan_only else \
                         turn_taking_for(rig, request, human_timeout)
-                    if operator is not None:  # the human partner's key signal lets go of the terminal to ask
-                        signal = turns.detector.signal if turns is not None else None
-                        operator.pause_with([signal.paused] if signal is not None else [])
                     result = run_episode(rig, policy, settings, seed, log,
                                          on_step=lambda rec, seed=seed: show_step(seed, rec),
                                          turns=turns,
