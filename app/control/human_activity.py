@@ -99,6 +99,8 @@ class KeySignal:
             if self.stream is sys.stdin:
                 self._own_stdin = sys.stdin
                 sys.stdin = _PausingStdin(sys.stdin, self)
+            with self._lock:
+                self._single_keys()  # from now on a key counts, before the thread's first look
             self._thread = threading.Thread(target=self._watch, name="key-signal", daemon=True)
             self._thread.start()
             _WATCHING.add(self)
