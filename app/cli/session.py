@@ -13,7 +13,7 @@ from rich.text import Text
 
 from app.core.errors import UserError, one_line
 from app.recording.event_log import write_json
-from app.recording.screening import find_personal_data, redact
+from app.recording.screening import described, find_personal_data, redact
 from app.recording.session import (
     CONSENT_TEXT, SURVEY_QUESTIONS, Session, SessionProblem, check_participant, content_hash, create_session,
     export_study, list_sessions, study_folder,
@@ -95,8 +95,8 @@ def _screened(answer: dict, number: int) -> dict:
     held = find_personal_data(answer["comment"])
     if not held:
         return answer
-    console.print(Text(f"   the comment seems to hold {' and '.join('an ' + h if h[0] in 'aeiou' else 'a ' + h for h in held)}: "
-                       "it is stored with them removed and left out of the export", style="yellow"))
+    console.print(Text(f"   the comment seems to hold {described(held)}: it is stored with them removed and left "
+                       "out of the export", style="yellow"))
     try:
         keep = answer_or_end(lambda: typer.confirm("   Experimenter: keep it as typed (it holds nothing personal)?",
                                                    default=False), f"the screening of comment {number}")
@@ -287,7 +287,7 @@ def export(study: str = typer.Option(..., "--study"), root: Path = ROOT_OPTION,
                            + (", ..." if len(paths["not_archived"]) > 5 else ""), style="yellow"), soft_wrap=True)
     for participant, number, held in paths["comments_left_out"]:
         console.print(Text(f"{participant}: the comment on question {number} is left out (it seemed to hold "
-                           f"{' and '.join(held)})", style="yellow"), soft_wrap=True)
+                           f"{described(held)})", style="yellow"), soft_wrap=True)
     console.print(f"exported {paths['episodes']} episodes: {paths['archive']}, {paths['csv']}, {paths['steps']}, "
                   f"{paths['sessions']}, {paths['manifest']}, {paths['report']}",
                   markup=False, highlight=False, soft_wrap=True)

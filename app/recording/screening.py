@@ -42,3 +42,8 @@ def redact(text: str) -> str:
     """`text` with every e-mail address and phone number replaced by a placeholder."""
     text = _EMAIL.sub(PLACEHOLDERS[EMAIL], text)
     return _PHONE.sub(lambda m: m.group() if _DATE.fullmatch(m.group()) else PLACEHOLDERS[PHONE], text)
+
+
+def described(found: list[str]) -> str:
+    """What was found, as a sentence says it: "an e-mail address and a phone number"."""
+    return " and ".join(("an " if kind[:1].lower() in tuple("aeiou") else "a ") + kind for kind in found)
