@@ -226,6 +226,8 @@ def connect(address: str, local_cpus: int = 1) -> Cluster:
 
     if address not in (LOCAL, "auto"):
         check_reachable(address)
+        if ":" not in address.removeprefix("ray://"):
+            address = f"{address}:{DEFAULT_PORT}"
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no reports to the internet from a lab
     runtime_env = {"py_modules": [str(CODE_ROOT / p) for p in CODE_PACKAGES], "excludes": CODE_EXCLUDES}
     options = dict(runtime_env=runtime_env, logging_level=logging.ERROR, log_to_driver=False,
