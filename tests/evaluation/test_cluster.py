@@ -1,0 +1,105 @@
+"""deri eval --cluster against a real Ray head on loopback: the same episodes as --workers 2, resumed
+from its records; and the one-line refusals (no head there, a node's versions differ, no Ray here)."""
+
+import json
+import shlex
+import subprocess
+import sys
+
+import pytest
+
+from tests.ray_head import HEAD, deri, deri_line, needs_namespaces, run_with_head
+
+# One episode of a baseline and one of the paper's learned method (its checkpoints travel to the node);
+# seed 1's episodes end within a few steps (tests/evaluation/test_eval.py).
+EVAL = ("eval", "--fake", "--task", "goal-reaching", "--methods", "tda,deri-igp-paper-gip", "--episodes", "1",
+        "--seed", "1")
+
+
+def one_error_line(stderr: str) -> str:
+    """The one line deri ends with; Ray's own start-up warnings in a network namespace aside."""
+    assert "Traceback" not in stderr, stderr
+    lines = [line for line in stderr.splitlines() if line.startswith("deri:")]
+    assert len(lines) == 1, stderr
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def evaluations(tmp_path_factory):
+    needs_namespaces()
+    root = tmp_path_factory.mktemp("cluster-eval")
+    local = deri(*EVAL, "--workers", "2", "--out", str(root / "workers"))
+    assert local.returncode == 0, local.stderr
+    on_cluster = deri_line(*EVAL, "--cluster", HEAD, "--out", str(root / "cluster"))
+    log = lambda name: shlex.quote(str(root / name))  # noqa: E731
+    script = "\n".join([f"{on_cluster} > {log('first.log')} 2>&1 || exit 11",
+                        f"{on_cluster} > {log('again.log')} 2>&1 || exit 12"])  # everything finished: reused
+    result = run_with_head(script)
+    logs = {n: " ".join((root / f"{n}.log").read_text().split()) for n in ("first", "again")
+            if (root / f"{n}.log").exists()}  # the console wraps long lines
+    assert result.returncode == 0, (result.stderr, logs)
+    return root, logs
+
+
+def test_eval_on_a_ray_head_has_the_episodes_of_workers_2(evaluations):
+    root, logs = evaluations
+    assert f"Ray cluster {HEAD}: 1 node(s), 2 CPU(s)" in logs["first"]
+    cluster = json.loads((root / "cluster" / "eval.json").read_text())
+    workers = json.loads((root / "workers" / "eval.json").read_text())
+    assert list(cluster["methods"]) == list(workers["methods"]) == ["tda", "deri-igp-paper-gip"]
+    for name, method in workers["methods"].items():
+        assert cluster["methods"][name]["success_rate"] == method["success_rate"]
+        assert cluster["methods"][name]["episodes"] == method["episodes"]  # seed, success, offsets, steps, reason
+        assert method["episodes"] and method["errors"] == 0
+    # metadata: the tasks per node, the workers' versions, and the episode files written here
+    assert sum(cluster["cluster"]["tasks_per_node"].values()) == 2
+    assert all(node.startswith("127.0.0.1/") for node in cluster["cluster"]["tasks_per_node"])
+    assert cluster["provenance"]["ran_on"] == "ray cluster"
+    assert cluster["provenance"]["libraries"] == workers["provenance"]["libraries"]
+    for name in ("tda", "deri-igp-paper-gip"):
+        folder = root / "cluster" / "episodes" / name
+        record = json.loads((folder / "episode_00001.json").read_text())
+        assert record["node"].startswith("127.0.0.1/")
+        assert (folder / "episode_00001.png").read_bytes().startswith(b"\x89PNG")
+        ours = [json.loads(line)["type"] for line in (folder / "events_00001.jsonl").open()]
+        theirs = [json.loads(line)["type"] for line in (root / "workers" / "episodes" / name / "events_00001.jsonl").open()]
+        assert ours == theirs and "step" in ours
+
+
+def test_a_rerun_on_the_cluster_reuses_the_finished_episodes(evaluations):
+    root, logs = evaluations
+    assert "2 finished episode(s) reused" in logs["again"], logs["again"]
+    assert json.loads((root / "cluster" / "eval.json").read_text())["methods"]["tda"]["episodes_finished"] == 1
+
+
+def test_a_node_with_another_library_version_is_named_in_one_line(tmp_path):
+    needs_namespaces()
+    # The head's workers find onnxruntime 0.0.1 first on their path, as on a node that installed another one.
+    shadow = tmp_path / "shadow" / "onnxruntime-0.0.1.dist-info"
+    shadow.mkdir(parents=True)
+    (shadow / "METADATA").write_text("Metadata-Version: 2.1\nName: onnxruntime\nVersion: 0.0.1\n")
+    script = f"{deri_line(*EVAL, '--cluster', HEAD, '--out', str(tmp_path / 'out'))}; echo exit=$? >&2"
+    result = run_with_head(script, head_env={"PYTHONPATH": str(tmp_path / "shadow")})
+    assert "exit=1" in result.stderr, result.stderr
+    line = one_error_line(result.stderr)
+    assert f"--cluster {HEAD}: node 127.0.0.1/" in line and "onnxruntime 0.0.1 (here " in line, line
+    assert not (tmp_path / "out" / "eval.json").exists()
+
+
+def test_an_address_where_no_head_answers_is_one_line(tmp_path):
+    needs_namespaces()
+    script = f"{deri_line(*EVAL, '--cluster', HEAD, '--out', str(tmp_path / 'out'))}; echo exit=$? >&2"
+    result = run_with_head(script, head=False, timeout=120)
+    assert "exit=1" in result.stderr, result.stderr
+    line = one_error_line(result.stderr)
+    assert line.startswith(f"deri: error: --cluster {HEAD}: no Ray head answers there"), line
+
+
+def test_without_ray_installed_cluster_says_how_to_install_it(tmp_path):
+    code = ("import sys; sys.modules['ray'] = None  # as where Ray is not installed\n"
+            "from app.cli.main import main; main()")
+    result = subprocess.run([sys.executable, "-c", code, *EVAL, "--cluster", HEAD, "--out", str(tmp_path / "out")],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 1, result.stderr
+    assert one_error_line(result.stderr) == \
+        "deri: error: --cluster needs Ray, which is not installed here: pip install 'deri[cluster]'"
