@@ -39,10 +39,12 @@ def _audit_on_emulator(job):
     from sim_fakes.turn_audit import audit_following_episode
     from sim_fakes.ur_controller_process import EmulatorProcess
 
-    seeds, behaviour, steps, timeout = job
+    seeds, wanted, behaviour, steps, timeout = job
     audits, faults = [], []
     with EmulatorProcess(robotiq=True) as emu:
         for seed in seeds:
+            if len(audits) == wanted:
+                break
             try:
                 audits.append(audit_following_episode(seed, behaviour, dataclasses.replace(Settings(), max_steps=steps),
                                                       timeout, [emu]))
@@ -55,8 +57,11 @@ def _audit_on_emulator(job):
 
 def emulator_audit(args) -> None:
     behaviours = ("cooperative", "erratic")
-    chunks = [list(range(w, args.sessions, args.workers)) for w in range(args.workers)]
-    jobs = [(seeds, b, args.steps, args.timeout) for b in behaviours for seeds in chunks if seeds]
+    # A session a fault ends (the control script's watchdog on a starved machine) is said, not audited:
+    # each worker goes on to further seeds until it has audited its share.
+    shares = [len(range(w, args.sessions, args.workers)) for w in range(args.workers)]
+    jobs = [(range(w, 3 * args.sessions, args.workers), share, b, args.steps, args.timeout)
+            for b in behaviours for w, share in enumerate(shares) if share]
     t0 = time.perf_counter()
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()) as bar, \
             ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
