@@ -15,8 +15,8 @@ from app.core.errors import UserError, one_line
 from app.recording.event_log import write_json
 from app.recording.screening import described, find_personal_data, redact
 from app.recording.session import (
-    CONSENT_TEXT, SURVEY_QUESTIONS, Session, SessionProblem, check_participant, content_hash, create_session,
-    export_study, list_sessions, study_folder,
+    CONSENT_TEXT, SURVEY_QUESTIONS, Session, SessionProblem, check_key_file, check_participant, content_hash,
+    create_session, export_study, list_sessions, study_folder,
 )
 
 from app.cli.common import EndOfInput, answer_or_end, console, prepare_out
@@ -39,7 +39,8 @@ def new(
                                             help="CSV linking IDs to names, kept OUTSIDE the session root."),
 ) -> None:
     """Create a session with the next pseudonymous participant ID, once consent is confirmed."""
-    study_folder(root, study)  # validates the name before asking anything
+    study_folder(root, study)  # validates the name and the key file's place before asking anything
+    check_key_file(key_file, root)
     console.print(Panel(CONSENT_TEXT, title="Informed consent"))
     try:
         consent = answer_or_end(lambda: typer.confirm("Has the participant given informed consent?", default=False),
@@ -362,8 +363,11 @@ def start_session_run(session: Session, params: dict, settings, request, seeds: 
     where = f"session {meta['participant']} of study {meta['study']}"
     if "run" in meta and seeds is None:
         if meta.get("status") in ("run complete", "complete"):
-            raise UserError(f"{where} is complete: it is not run again, with these or other parameters; "
-                            f"a new run needs a new session (deri session new --study {meta['study']})")
+            survey = (f"; `deri session resume --study {meta['study']} --participant {meta['participant']}` asks "
+                      "its survey") if meta.get("status") == "run complete" else ""
+            raise UserError(f"{where} has run all its episodes (status {meta['status']}): it is not run again, with "
+                            f"these or other parameters; a new run needs a new session (deri session new --study "
+                            f"{meta['study']}){survey}")
         raise UserError(f"{where} has been run already (status {session.status(meta)}): `deri session resume "
                         f"--study {meta['study']} --participant {meta['participant']}` runs the episodes it has "
                         "not finished, with its recorded parameters")

@@ -704,8 +704,7 @@ def create_session(root: Path, study: str, key_file: Path | None, participant_na
     """A new session with the next free participant ID, after consent was confirmed. The name and
     contact (an e-mail address), if given, go only into the lab's key file, outside the root."""
     folder = study_folder(root, study)
-    if key_file is not None and _inside(key_file, root):
-        raise UserError(f"--key-file {key_file} lies inside the session root {root}: keep the key outside it")
+    check_key_file(key_file, root)
     try:
         folder.mkdir(parents=True, exist_ok=True)
         taken = {p.name for p in folder.iterdir() if PARTICIPANT_PATTERN.match(p.name)}
@@ -729,6 +728,12 @@ def create_session(root: Path, study: str, key_file: Path | None, participant_na
         with open(key_file, "a", encoding="utf-8", newline="") as f:
             csv.writer(f).writerow([study, participant, participant_name or "", contact or ""])
     return session
+
+
+def check_key_file(key_file: Path | None, root: Path) -> None:
+    """The key from IDs to people must lie outside the session root, which holds pseudonymous data only."""
+    if key_file is not None and _inside(key_file, root):
+        raise UserError(f"--key-file {key_file} lies inside the session root {root}: keep the key outside it")
 
 
 def _inside(path: Path, root: Path) -> bool:

@@ -146,7 +146,7 @@ def test_a_completed_session_is_not_run_again_with_other_parameters(study):
                  "--session", folder)
     assert again.returncode == 1
     [line] = error_lines(again)
-    assert "is complete: it is not run again" in line and "deri session new" in line
+    assert "has run all its episodes (status complete): it is not run again" in line and "deri session new" in line
     assert snapshot(folder) == before
 
 

@@ -20,7 +20,7 @@ def deri(*args, stdin="", timeout=600):
     return subprocess.run(DERI + list(args), input=stdin, capture_output=True, text=True, env=env, timeout=timeout)
 
 
-def new_session(root, key_file=None, answer="y\n" + NAME + "\n"):
+def new_session(root, key_file=None, answer="y\n" + NAME + "\n\n"):  # consent, the name, no e-mail
     args = ["session", "new", "--study", "pilot", "--root", str(root)]
     if key_file is not None:
         args += ["--key-file", str(key_file)]
