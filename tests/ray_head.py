@@ -32,8 +32,9 @@ def needs_namespaces() -> None:
 
 def deri(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
     """This checkout's deri, here (outside any namespace)."""
-    return subprocess.run([sys.executable, "-c", "from app.cli.main import main; main()", *args], capture_output=True,
-                          text=True, env=dict(os.environ, COLUMNS="200", **(env or {})), timeout=900)
+    return subprocess.run([sys.executable, "-c", "from app.cli.main import main; main()", *args], check=False,
+                          capture_output=True, text=True, env=dict(os.environ, COLUMNS="200", **(env or {})),
+                          timeout=900)
 
 
 def deri_line(*args: str) -> str:
@@ -56,7 +57,7 @@ def run_with_head(script: str, cpus: int = 2, head_env: dict[str, str] | None = 
     try:
         return subprocess.run(["unshare", "--net", "--pid", "--fork", "--mount-proc", "bash", "-c",
                                f"set -u; ip link set lo up; {start if head else ':'}\n{script}"],
-                              capture_output=True, text=True, env=env, timeout=timeout)
+                              check=False, capture_output=True, text=True, env=env, timeout=timeout)
     finally:
         shutil.rmtree(temp, ignore_errors=True)
 

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Iterator, Optional
 
 import typer
 
@@ -12,7 +12,7 @@ CLUSTER_HELP = ("Run the work as Ray tasks: HOST:PORT (or ray://HOST:PORT) of a 
                 "CPUs; same results as --workers (docs/cluster.md; needs pip install 'deri\\[cluster]').")
 
 
-def cluster_option() -> Optional[str]:
+def cluster_option() -> str | None:
     return typer.Option(None, "--cluster", metavar="ADDRESS", help=CLUSTER_HELP)
 
 

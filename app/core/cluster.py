@@ -25,9 +25,10 @@ import shutil
 import socket
 import tempfile
 from collections import Counter
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator
+from typing import Any
 
 from app.core.errors import UserError, one_line
 from app.core.provenance import provenance
@@ -199,20 +200,44 @@ def _ray_version() -> str | None:
         return None
 
 
+# Ray's head (its GCS, and Ray Client's server) speaks gRPC, over HTTP/2: sent the client's connection
+# preface and an empty SETTINGS frame, it answers with a SETTINGS frame of its own (RFC 9113, 3.4 and
+# 6.5: a frame header is 3 bytes of length, 1 of type, 0x4 for SETTINGS). Something else listening there
+# (a web server, another service) does not, and Ray itself would wait on it for minutes.
+_HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+_SETTINGS = 4
+
+
 def check_reachable(address: str) -> None:
-    """Refuse, within CONNECT_TIMEOUT_S, an address where nothing accepts a connection (Ray itself
-    would retry for minutes)."""
+    """Refuse, within a few CONNECT_TIMEOUT_S, an address where no gRPC server (a Ray head) answers;
+    Ray itself would retry for minutes. A cluster with TLS (RAY_USE_TLS) is left to Ray."""
     target = address.removeprefix("ray://")
     host, _, port = target.rpartition(":") if ":" in target else (target, "", str(DEFAULT_PORT))
     if not port.isdigit():
         raise UserError(f"--cluster {address}: not HOST:PORT, ray://HOST:PORT, auto or local")
     try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S):
-            pass
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S) as connection:
+            if os.environ.get("RAY_USE_TLS", "0") in ("0", ""):
+                connection.sendall(_HTTP2_PREFACE)
+                answer = _receive(connection, 9)
+                if len(answer) < 9 or answer[3] != _SETTINGS:
+                    why = "something listens there but does not answer as a Ray head"
+                    raise UserError(f"--cluster {address}: no Ray head answers there ({why}); check the "
+                                    "address and port of `ray start --head` (docs/cluster.md)")
     except OSError as exc:
         why = "no answer" if isinstance(exc, TimeoutError) else (exc.strerror or type(exc).__name__)
         raise UserError(f"--cluster {address}: no Ray head answers there ({why}); start one with "
                         "`ray start --head` (docs/cluster.md)") from None
+
+
+def _receive(connection: socket.socket, count: int) -> bytes:
+    data = b""
+    while len(data) < count:
+        chunk = connection.recv(count - len(data))
+        if not chunk:
+            break
+        data += chunk
+    return data
 
 
 def connect(address: str, local_cpus: int = 1) -> Cluster:

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import shutil
 import tempfile
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable
 
 from app.core.cluster import Cluster, SharedFolder, materialise
 from app.evaluation.evaluate import EpisodeJob, run_job

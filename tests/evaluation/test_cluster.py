@@ -31,7 +31,7 @@ def evaluations(tmp_path_factory):
     local = deri(*EVAL, "--workers", "2", "--out", str(root / "workers"))
     assert local.returncode == 0, local.stderr
     on_cluster = deri_line(*EVAL, "--cluster", HEAD, "--out", str(root / "cluster"))
-    log = lambda name: shlex.quote(str(root / name))  # noqa: E731
+    log = lambda name: shlex.quote(str(root / name))
     script = "\n".join([f"{on_cluster} > {log('first.log')} 2>&1 || exit 11",
                         f"{on_cluster} > {log('again.log')} 2>&1 || exit 12"])  # everything finished: reused
     result = run_with_head(script)
@@ -88,18 +88,31 @@ def test_a_node_with_another_library_version_is_named_in_one_line(tmp_path):
 
 def test_an_address_where_no_head_answers_is_one_line(tmp_path):
     needs_namespaces()
-    script = f"{deri_line(*EVAL, '--cluster', HEAD, '--out', str(tmp_path / 'out'))}; echo exit=$? >&2"
-    result = run_with_head(script, head=False, timeout=120)
-    assert "exit=1" in result.stderr, result.stderr
-    line = one_error_line(result.stderr)
-    assert line.startswith(f"deri: error: --cluster {HEAD}: no Ray head answers there"), line
+    # nothing at 6379; a web server, not a Ray head, at 6380
+    web = shlex.join([sys.executable, "-m", "http.server", "6380", "--bind", "127.0.0.1"])
+    script = "\n".join([
+        f"{deri_line(*EVAL, '--cluster', HEAD, '--out', str(tmp_path / 'out'))} 2> {tmp_path / 'none.err'}",
+        "echo none-exit=$?",
+        f"{web} > /dev/null 2>&1 &",
+        f"{sys.executable} -c 'import socket, time; [time.sleep(0.2) for _ in range(100) "
+        f"if socket.socket().connect_ex((\"127.0.0.1\", 6380))]'",
+        f"{deri_line(*EVAL, '--cluster', '127.0.0.1:6380', '--out', str(tmp_path / 'out'))} 2> {tmp_path / 'web.err'}",
+        "echo web-exit=$?"])
+    result = run_with_head(script, head=False, timeout=300)
+    assert "none-exit=1" in result.stdout and "web-exit=1" in result.stdout, (result.stdout, result.stderr)
+    line = one_error_line((tmp_path / "none.err").read_text())
+    assert line.startswith(f"deri: error: --cluster {HEAD}: no Ray head answers there (Connection refused)"), line
+    line = one_error_line((tmp_path / "web.err").read_text())
+    assert line.startswith("deri: error: --cluster 127.0.0.1:6380: no Ray head answers there (something listens "
+                           "there but does not answer as a Ray head)"), line
+    assert not (tmp_path / "out" / "eval.json").exists()
 
 
 def test_without_ray_installed_cluster_says_how_to_install_it(tmp_path):
     code = ("import sys; sys.modules['ray'] = None  # as where Ray is not installed\n"
             "from app.cli.main import main; main()")
     result = subprocess.run([sys.executable, "-c", code, *EVAL, "--cluster", HEAD, "--out", str(tmp_path / "out")],
-                            capture_output=True, text=True, timeout=300)
+                            check=False, capture_output=True, text=True, timeout=300)
     assert result.returncode == 1, result.stderr
     assert one_error_line(result.stderr) == \
         "deri: error: --cluster needs Ray, which is not installed here: pip install 'deri[cluster]'"

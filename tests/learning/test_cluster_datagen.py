@@ -23,7 +23,7 @@ def datasets(tmp_path_factory):
     root = tmp_path_factory.mktemp("cluster-datagen")
     local = deri("datagen", "--out", str(root / "workers"), *SMALL, "--workers", "2")
     assert local.returncode == 0, local.stderr
-    q = lambda p: shlex.quote(str(root / p))  # noqa: E731
+    q = lambda p: shlex.quote(str(root / p))
     script = "\n".join([
         # made in two runs: the second continues from the first's shard
         f"{deri_line('datagen', '--out', str(root / 'cluster'), *HALF, '--cluster', HEAD)} > {q('first.log')} 2>&1",
