@@ -275,10 +275,13 @@ def execute_run(params: dict, out: Path, session_folder: Path | None, survey: bo
                 pass
         raise
     finally:
-        if live is not None:
-            live.close()  # the .rrd complete however the run ended
+        # the .rrd finished however the run ended; a write that failed is said once the run has ended well
+        incomplete = live.close() if live is not None else None
     _print_summary(summary, f"{what['name']} ({protocol})")
-    saved = f"; the view in {live.recording.rrd}" if live is not None and live.recording.rrd is not None else ""
+    if incomplete:
+        console.print(incomplete, highlight=False, soft_wrap=True)
+    saved = f"; the view in {live.recording.rrd}" if live is not None and live.recording.rrd is not None \
+        and not incomplete else ""
     console.print(f"wrote {out / 'summary.json'}, {out / 'events.jsonl'} and the episode PNG(s){saved}")
     if session is not None:
         session.update(status="run complete")

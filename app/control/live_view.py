@@ -123,8 +123,9 @@ class LiveView(EpisodeObserver):
         self.recording.note(f"episode {result.seed}: {'success' if result.success else 'failure'} after "
                             f"{result.steps} steps ({result.reason}), final offset {result.final_offset:.3f} m")
 
-    def close(self) -> None:
-        self.recording.close()
+    def close(self) -> str | None:
+        """Finish the recording; None, or the line that says its file is incomplete."""
+        return self.recording.close()
 
     def _at(self, episode_step: int, clock_s: float) -> None:
         self.episode_step, self.clock_s = episode_step, clock_s

@@ -39,8 +39,19 @@ RUNNING_COLOUR, SET_ASIDE_COLOUR = (255, 215, 0), (128, 128, 128)
 
 
 def _rerun():
-    import rerun as rr  # imported when a run asks for a view: it brings pyarrow, about 1 s
-
+    """rerun, imported when a run asks for a view (it brings pyarrow, about 1 s), with its own log lines
+    (a full disk, a viewer gone) kept off the terminal, where an error is one line: its Rust logger reads
+    RUST_LOG once, at import. A RUST_LOG the user set is left as it is."""
+    if "rerun" in sys.modules:
+        return sys.modules["rerun"]
+    quiet = "RUST_LOG" not in os.environ
+    if quiet:
+        os.environ["RUST_LOG"] = "off"
+    try:
+        import rerun as rr
+    finally:
+        if quiet:
+            del os.environ["RUST_LOG"]
     return rr
 
 
@@ -295,14 +306,19 @@ class RerunRecording:
 
     # -- the end -------------------------------------------------------------------------------------
 
-    def close(self) -> None:
-        """Flush everything to the sinks and finish the file (its footer)."""
+    def close(self) -> str | None:
+        """Flush everything to the sinks and finish the file (its footer). None, or the one line that says
+        the file is incomplete (its writer stopped: a full disk); a viewer that went away (its window
+        closed) is no problem, the file has everything all the same."""
+        problem = None
         try:
             self.stream.flush(timeout_sec=5.0)
-        except RuntimeError:  # a viewer that went away (its window closed): the file has what was logged
-            pass
+        except RuntimeError as exc:
+            if self.rrd is not None and "grpc" not in str(exc).lower():
+                problem = f"--rrd: {self.rrd} is incomplete (rerun's file writer stopped: {exc}; is the disk full?)"
         finally:
             self.stream.disconnect()
+        return problem
 
     def __enter__(self) -> "RerunRecording":
         return self

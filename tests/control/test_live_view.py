@@ -205,3 +205,27 @@ def test_a_run_on_the_emulated_ur5e_under_the_simulated_camera_saves_its_view(tm
     assert steps and by_step(logged["/world/chosen_pull"], "LineStrips3D:strips") == steps
     assert any("EncodedImage:blob" in r["components"] for r in logged["/world/agent_0/camera/rgb"])
     assert any(r["components"] - {"AnnotationContext:context"} for r in logged["/agent_0/maps/p"])
+
+
+@pytest.fixture
+def tiny_disk(tmp_path):
+    """A 1 MiB tmpfs: a few camera frames fill it."""
+    if os.geteuid() != 0:
+        pytest.skip("mounting a small tmpfs needs root")
+    where = tmp_path / "tiny"
+    where.mkdir()
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(where)], capture_output=True)
+    if made.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {made.stderr.decode().strip()}")
+    yield where
+    subprocess.run(["umount", "-l", str(where)], check=False)
+
+
+def test_an_rrd_on_a_full_disk_is_one_line_after_the_run_and_the_run_keeps_its_log(tmp_path, tiny_disk):
+    rrd = tiny_disk / "view.rrd"
+    result = deri("run", "--fake", "--policy", "tda", "--max-steps", "2", "--out", tmp_path / "run", "--rrd", rrd)
+    assert result.returncode == 0, result.stderr
+    said = [line for line in (result.stdout + result.stderr).splitlines() if "--rrd" in line]
+    assert len(said) == 1 and said[0].startswith(f"--rrd: {rrd} is incomplete (rerun's file writer stopped")
+    assert not result.stderr.strip()  # none of rerun's own log lines
+    assert [e for e in events(tmp_path / "run") if e["type"] == "step"]
