@@ -47,6 +47,18 @@ def test_a_tiny_sweep_writes_its_table_and_plot_and_resumes(tmp_path):
     assert json.loads((out / "sweep.json").read_text())["cells"] == sweep["cells"]
 
 
+def test_eval_with_a_shift_runs_every_episode_under_it_and_says_so(tmp_path):
+    out = tmp_path / "eval"
+    result = deri("eval", "--fake", "--methods", "tda-oracle", "--episodes", "1", "--seed", "1", "--workers", "1",
+                  "--no-episode-plots", "--shift", "grasp-miss=0.1,box-mass=2", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((out / "eval.json").read_text())
+    assert summary["shift"] == "box-mass=2,grasp-miss=0.1"  # the catalogue's order, as --shift takes it back
+    record = json.loads((out / "episodes" / "tda-oracle" / "episode_00001.json").read_text())
+    assert record["shift"] == "box-mass=2,grasp-miss=0.1" and record["reason"] and not record["reason"].startswith("error")
+    assert "shift box-mass=2,grasp-miss=0.1" in (out / "eval.md").read_text().splitlines()[0]
+
+
 @pytest.mark.parametrize("args, message", [
     (("eval", "--shift", "box-mass=2"), "deri: error: --shift changes the fake world: add --fake"),
     (("eval", "--fake", "--shift", "box-weight=2"), "unknown shift 'box-weight'; valid shifts: rope-floor-friction"),
