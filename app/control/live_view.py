@@ -37,6 +37,8 @@ class LiveView(EpisodeObserver):
         self.seed = seed
         self.target = np.asarray(rig.target_world, dtype=float)
         self.box_path = []
+        if self.tick < 0:
+            self.recording.layout(len(rig.agents))
         self.tick += 1
         self._at(0, rig.clock.now())
         self.recording.clear_episode()

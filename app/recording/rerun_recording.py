@@ -161,6 +161,28 @@ class RerunRecording:
         labels = self.rr.AnnotationContext([(i, name, colour) for i, name, colour in LABEL_CLASSES])
         self.stream.log("/", labels, static=True)
 
+    def layout(self, n_agents: int) -> None:
+        """The viewer's default layout: the world from above (box path, candidates, chosen pull) beside
+        each agent's camera and maps, the human partner's activity and the log below; the user may
+        rearrange it, and the file keeps it."""
+        import rerun.blueprint as rrb
+
+        agents = []
+        for i in range(n_agents):
+            maps = [rrb.Spatial2DView(origin=f"agent_{i}/maps/{m}", name=f"agent {i} {m}") for m in ("p", "s", "r", "d")]
+            maps += [rrb.Spatial2DView(origin=f"agent_{i}/maps/grasp", name=f"agent {i} GPN grasp map"),
+                     rrb.TensorView(origin=f"agent_{i}/maps/v", name=f"agent {i} v")]
+            agents.append(rrb.Vertical(rrb.Spatial2DView(origin=f"world/agent_{i}/camera", name=f"agent {i} camera"),
+                                       rrb.Tabs(*maps), name=f"agent {i}"))
+        self.stream.send_blueprint(rrb.Blueprint(
+            rrb.Vertical(
+                rrb.Horizontal(rrb.Spatial3DView(origin="world", name="world: box path, candidates, chosen pull"),
+                               *agents),
+                rrb.Horizontal(rrb.TimeSeriesView(origin="human", name="human partner (1: acting / waiting)"),
+                               rrb.TextLogView(origin="log", name="log")),
+                row_shares=[4, 1]),
+            rrb.TimePanel(timeline="step")))
+
     # -- time ---------------------------------------------------------------------------------------
 
     def at(self, step: int, episode: int, episode_step: int, clock_s: float) -> None:

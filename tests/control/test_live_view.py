@@ -84,6 +84,14 @@ def test_the_rrd_holds_every_steps_chosen_pull_once(learned_run):
     assert chosen == steps  # one chosen pull per step, on the step it was executed as
 
 
+def test_the_rrd_carries_its_layout_for_the_viewer(learned_run):
+    from rerun.chunk import RrdReader
+
+    _, rrd, _ = learned_run
+    reader = RrdReader(rrd)
+    assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
+
+
 def test_every_candidate_and_the_five_maps_of_every_decision_are_in_the_rrd(learned_run):
     folder, rrd, _ = learned_run
     logged = rows(rrd)
