@@ -395,10 +395,10 @@ def read_log(path: Path) -> SessionLog:
             try:
                 attempt = _attempt_of(event)
                 if kind == "episode":
-                    if len(episodes) >= MAX_EPISODES and event.get("seed") not in episodes:
+                    record = check_episode(event)
+                    if len(episodes) >= MAX_EPISODES and record["seed"] not in episodes:
                         flag(number, f"more than {MAX_EPISODES} episodes: not read")
                         continue
-                    record = check_episode(event)
                     key = (record["seed"], attempt)
                     rows, before = series.pop(key, []), pending.pop(key, _Pending())
                     earlier = episodes.get(record["seed"])
