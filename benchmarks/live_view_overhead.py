@@ -2,9 +2,9 @@
 
 The same episodes run alternately without a live view and with one writing an .rrd (rounds
 interleaved, so that a machine busy with other work slows both alike). Reported per step: the wall
-time of each, the time spent in the live view's own calls (logging is handed to rerun's writer
-thread, so this is what the episode loop waits for), the time to finish the file at the end, and the
-file's size.
+time of each, the time spent in the live view's own calls, wall and CPU (logging is handed to rerun's
+writer thread, so this is what the episode loop waits for), the time to finish the file at the end,
+and the file's size.
 Run: `.venv/bin/python benchmarks/live_view_overhead.py [--episodes N] [--max-steps N] [--rounds N]`.
 """
 
@@ -35,11 +35,13 @@ class Timed(EpisodeObserver):
     def __init__(self, inner: LiveView):
         self.inner = inner
         self.seconds = 0.0
+        self.cpu_seconds = 0.0  # this thread's CPU time: less swayed than wall time by a busy machine
 
     def _timed(self, name: str, *args) -> None:
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.thread_time()
         getattr(self.inner, name)(*args)
         self.seconds += time.perf_counter() - start
+        self.cpu_seconds += time.thread_time() - cpu
 
     def episode_begins(self, *a): self._timed("episode_begins", *a)  # noqa: E704
     def observed(self, *a): self._timed("observed", *a)  # noqa: E704
@@ -68,7 +70,8 @@ def one_run(folder: Path, seeds: range, settings: Settings, with_view: bool) -> 
         closing = time.perf_counter() - t
     wall = time.perf_counter() - start
     steps = sum(e["steps"] for e in summary["episodes"])
-    return {"steps": steps, "wall": wall, "in_view": observer.seconds if observer else 0.0, "closing": closing,
+    return {"steps": steps, "wall": wall, "in_view": observer.seconds if observer else 0.0,
+            "in_view_cpu": observer.cpu_seconds if observer else 0.0, "closing": closing,
             "bytes": rrd.stat().st_size if with_view else 0}
 
 
@@ -94,16 +97,18 @@ def main() -> None:
 
     table = Table(title=f"deri run --fake, deri-igp-gip, 2 agents: {args.episodes} episode(s) of at most "
                         f"{args.max_steps} steps, {args.rounds} rounds (medians per step)")
-    for col in ("", "wall s/step", "in the live view ms/step", "finishing the file ms/step", "rrd MB/step"):
+    for col in ("", "wall s/step", "in the live view ms/step (CPU)", "finishing the file ms/step", "rrd MB/step"):
         table.add_column(col, justify="right")
     base, view = per_step(results[False], "wall"), per_step(results[True], "wall")
     table.add_row("without --rrd", f"{base:.3f}", "-", "-", "-")
-    table.add_row("with --rrd", f"{view:.3f}", f"{1000 * per_step(results[True], 'in_view'):.1f}",
+    table.add_row("with --rrd", f"{view:.3f}", f"{1000 * per_step(results[True], 'in_view'):.1f} "
+                  f"({1000 * per_step(results[True], 'in_view_cpu'):.1f})",
                   f"{1000 * per_step(results[True], 'closing'):.1f}", f"{per_step(results[True], 'bytes') / 1e6:.2f}")
     console.print(table)
     console.print(f"overhead of --rrd: {1000 * (view - base):+.0f} ms per step of wall time "
                   f"({100 * (view - base) / base:+.1f} %), of which "
-                  f"{1000 * per_step(results[True], 'in_view'):.0f} ms in the live view's calls")
+                  f"{1000 * per_step(results[True], 'in_view'):.0f} ms in the live view's calls "
+                  f"({1000 * per_step(results[True], 'in_view_cpu'):.0f} ms of CPU)")
 
 
 if __name__ == "__main__":

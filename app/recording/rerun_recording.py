@@ -73,28 +73,28 @@ def _start_viewer(port: int, wait_s: float = 10.0, settle_s: float = 1.5) -> str
     """Start the Rerun viewer on `port`, detached (it stays open after the run), its own lines kept off
     the terminal; None once it listens and has kept running for `settle_s` (a display it cannot open
     ends it within that), else what went wrong, from its last error line."""
-    log = tempfile.TemporaryFile()
-    try:
-        viewer = subprocess.Popen([_viewer_executable(), "--port", str(port), "--expect-data-soon"],
-                                  stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                  env={**os.environ, "RERUN_APP_ONLY": "true"},  # as rerun's own spawn does
-                                  start_new_session=True)
-    except OSError as exc:
-        return exc.strerror or str(exc)
-    deadline = time.monotonic() + wait_s
-    while viewer.poll() is None and not _listening(port) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    settled = time.monotonic() + settle_s
-    while viewer.poll() is None and time.monotonic() < settled:
-        time.sleep(0.1)
-    if viewer.poll() is not None:
-        log.seek(0)
-        lines = [line.strip() for line in log.read().decode("utf-8", "replace").splitlines() if line.strip()]
-        errors = [line for line in lines if "error" in line.lower()]
-        return "it exited: " + _last_words((errors or lines or ["no output"])[-1])
-    if not _listening(port):
-        return f"it did not listen on 127.0.0.1:{port} within {wait_s:.0f} s"
-    return None
+    with tempfile.TemporaryFile() as log:  # the viewer keeps its own copy of the descriptor
+        try:
+            viewer = subprocess.Popen([_viewer_executable(), "--port", str(port), "--expect-data-soon"],
+                                      stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                                      env={**os.environ, "RERUN_APP_ONLY": "true"},  # as rerun's own spawn does
+                                      start_new_session=True)
+        except OSError as exc:
+            return exc.strerror or str(exc)
+        deadline = time.monotonic() + wait_s
+        while viewer.poll() is None and not _listening(port) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        settled = time.monotonic() + settle_s
+        while viewer.poll() is None and time.monotonic() < settled:
+            time.sleep(0.1)
+        if viewer.poll() is not None:
+            log.seek(0)
+            lines = [line.strip() for line in log.read().decode("utf-8", "replace").splitlines() if line.strip()]
+            errors = [line for line in lines if "error" in line.lower()]
+            return "it exited: " + _last_words((errors or lines or ["no output"])[-1])
+        if not _listening(port):
+            return f"it did not listen on 127.0.0.1:{port} within {wait_s:.0f} s"
+        return None
 
 
 def _last_words(line: str, limit: int = 100) -> str:
@@ -341,12 +341,6 @@ class RerunRecording:
         finally:
             self.stream.disconnect()
         return problem
-
-    def __enter__(self) -> "RerunRecording":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
 
 def _unit(image: np.ndarray) -> np.ndarray:

@@ -24,7 +24,7 @@ def headless_env(**extra):
 
 def deri(*args, stdin="", env=None):
     return subprocess.run(DERI + [str(a) for a in args], input=stdin, capture_output=True, text=True,
-                          env=env or headless_env(), timeout=600)
+                          env=env or headless_env(), timeout=600, check=False)
 
 
 def viewer_listening() -> bool:
@@ -133,7 +133,7 @@ def test_the_wheels_cli_verifies_the_rrd(learned_run):
     _, rrd, _ = learned_run
     rerun = Path(sys.executable).with_name("rerun")
     verify = subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True, text=True,
-                            env=headless_env(CI="true"), timeout=300)
+                            env=headless_env(CI="true"), timeout=300, check=False)
     assert verify.returncode == 0 and "verified without error" in verify.stdout + verify.stderr
 
 
@@ -144,8 +144,8 @@ def test_view_without_a_viewer_is_one_line_and_the_rrd_is_still_written(tmp_path
                   "--rrd", rrd)
     assert result.returncode == 0, result.stderr
     said = [line for line in (result.stdout + result.stderr).splitlines() if "--view" in line]
-    assert said == [f"--view: no viewer can start here (no display, and none listening on 127.0.0.1:{VIEWER_PORT}); "
-                    f"the view is saved to {rrd}"]
+    assert said == [(f"--view: no viewer can start here (no display, and none listening on 127.0.0.1:{VIEWER_PORT}); "
+                     f"the view is saved to {rrd}")]
     assert "Traceback" not in result.stderr
     steps = Counter((e["episode_seed"], e["step"]) for e in events(tmp_path / "run") if e["type"] == "step")
     assert steps and by_step(rows(rrd)["/world/chosen_pull"], "LineStrips3D:strips") == steps
@@ -222,7 +222,8 @@ def tiny_disk(tmp_path):
         pytest.skip("mounting a small tmpfs needs root")
     where = tmp_path / "tiny"
     where.mkdir()
-    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(where)], capture_output=True)
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(where)], capture_output=True,
+                          check=False)
     if made.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {made.stderr.decode().strip()}")
     yield where
