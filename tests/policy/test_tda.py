@@ -120,3 +120,44 @@ def test_no_action_without_a_box_or_a_reachable_rope():
     assert policy(GoalDirectedTensionDriven).decide(Observation([far_rope], obs.box_world, obs.target_world)) is None
     at_target = Observation(obs.agents, obs.target_world.copy(), obs.target_world)
     assert policy(TensionDriven).decide(at_target) is None
+
+
+def facing(base_world, box_world):
+    """An agent's base pose at `base_world`, its +x towards the box."""
+    d = np.asarray(box_world, dtype=float) - base_world
+    return T_world_base(float(np.arctan2(d[1], d[0])), base_world)
+
+
+@pytest.mark.parametrize("cls", [TensionDriven, GoalDirectedTensionDriven])
+def test_the_acting_agent_is_the_best_aligned_whatever_its_distance_and_place_in_the_list(cls):
+    # Box -> target is the world's +x. Around the box: A 3 m away at cos 0.8 from it, B 1.2 m away at
+    # cos 0.95, C 0.5 m away at cos 0.9; D first in the list sees no rope. B is the best aligned; a choice
+    # by unnormalised alignment, by list position or by a wrong box-to-base vector picks another.
+    box, target = np.array([-2.0, 0.0]), np.array([-1.0, 0.0])
+    agents = [agent(facing(box + [0.0, -1.0], box), rope=np.zeros((0, 3)), box_base=np.array([1.0, 0.0]))]
+    for distance, cos in ((3.0, 0.8), (1.2, 0.95), (0.5, 0.9)):
+        base = box + distance * np.array([cos, np.sqrt(1 - cos**2)])
+        rope = np.linspace([distance, 0.0, 0.0], [0.3, 0.0, 0.0], 40)  # from the box towards the base
+        agents.append(agent(facing(base, box), rope=rope, box_base=np.array([distance, 0.0])))
+    action = policy(cls).decide(Observation(agents, box, target))
+    assert action.agent == 2
+
+
+def test_a_single_rope_point_within_reach_is_grasped():
+    obs = observation()
+    one = agent(T_world_base(), rope=np.array([[0.5, 0.2, 0.0]]))
+    action = policy(TensionDriven).decide(Observation([one], obs.box_world, obs.target_world))
+    np.testing.assert_allclose(action.grasp, [0.5, 0.2, SETTINGS.grasp_height])
+
+
+def test_the_grasp_is_the_furthest_rope_point_by_horizontal_distance():
+    # Rope seen on uneven ground: the point furthest out horizontally (index 3, 0.72 m, mostly along y)
+    # is neither the one with the largest x, nor the furthest counting height, nor among the first two.
+    limit = SETTINGS.workspace.horizontal_reach(SETTINGS.grasp_height) - SETTINGS.reach_margin
+    assert limit > 0.73
+    rope = np.array([[0.5, 0.1, 0.0], [0.55, 0.0, 0.0], [0.3, 0.4, -0.6], [0.3, 0.6545, -0.3],
+                     [0.62, 0.1, 0.0], [0.4, 0.3, 0.0]])
+    obs = observation()
+    action = policy(TensionDriven).decide(Observation([agent(T_world_base(), rope=rope)], obs.box_world,
+                                                      obs.target_world))
+    np.testing.assert_allclose(action.grasp, [0.3, 0.6545, SETTINGS.grasp_height])

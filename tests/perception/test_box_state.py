@@ -1,0 +1,176 @@
+"""The box state from one frame (app/perception/state.py) on frames built by hand: a camera 1.5 m above
+the floor looking straight down, a box whose top is 0.10 m up, its 4 mm indicator disc, and a rope on the
+floor. Every expected position is worked out here from that geometry (1 px is 1.5 cm on the floor).
+"""
+
+import numpy as np
+import pytest
+
+from app.core.frames import Frame, Intrinsics
+from app.perception.segmentation import INDICATOR, OBJECT, ROPE, ColourThresholds
+from app.perception.state import box_position, own_rope_seen, perceive
+from calibration.agent_calibration import AgentCalibration
+
+K = Intrinsics(width=160, height=120, fx=100.0, fy=100.0, cx=80.0, cy=60.0)
+CAMERA = np.array([1.0, 0.0, 1.5])  # in the base frame
+T_BASE_CAM = np.eye(4)
+T_BASE_CAM[:3, :3] = np.diag([1.0, -1.0, -1.0])  # optical axis down, image x along base x
+T_BASE_CAM[:3, 3] = CAMERA
+CALIBRATION = AgentCalibration(T_BASE_CAM, np.eye(4))
+TOP, DISC = 0.10, 0.104  # heights of the box top and of the indicator's top
+BOX_ROWS, BOX_COLS = slice(50, 70), slice(90, 110)
+DISC_ROWS, DISC_COLS = slice(58, 62), slice(98, 102)
+
+
+def ray_at_height(u, v, height):
+    """Where the ray through pixel (u, v) is `height` above the floor, in the base frame."""
+    depth = CAMERA[2] - height
+    return np.array([CAMERA[0] + (u - K.cx) / K.fx * depth, -(v - K.cy) / K.fy * depth, height])
+
+
+def scene(disc=True, disc_bias=0.0, box_depth=True):
+    """(frame, labels): floor everywhere, the box's top face, the disc on it (its depth `disc_bias`
+    too deep, as stereo noise makes a small target), and a 3 px wide rope on the floor along row 60."""
+    depth = np.full((K.height, K.width), CAMERA[2], dtype=np.float32)
+    rgb = np.full((K.height, K.width, 3), 110, dtype=np.uint8)
+    labels = np.zeros((K.height, K.width), dtype=np.uint8)
+    depth[BOX_ROWS, BOX_COLS] = CAMERA[2] - TOP if box_depth else 0.0
+    rgb[BOX_ROWS, BOX_COLS] = (20, 200, 40)
+    labels[BOX_ROWS, BOX_COLS] = OBJECT
+    if disc:
+        depth[DISC_ROWS, DISC_COLS] = CAMERA[2] - DISC + disc_bias
+        rgb[DISC_ROWS, DISC_COLS] = (200, 20, 200)
+        labels[DISC_ROWS, DISC_COLS] = INDICATOR
+    rgb[59:62, 20:88] = (240, 90, 10)
+    labels[59:62, 20:88] = ROPE
+    return Frame(rgb, depth, K, 0.0), labels
+
+
+def test_the_box_is_where_the_ray_through_the_discs_centroid_meets_its_top():
+    frame, labels = scene()
+    position, used = box_position(frame, labels, CALIBRATION)
+    assert used == 16
+    np.testing.assert_allclose(position, ray_at_height(99.5, 59.5, DISC), atol=1e-6)
+
+
+def test_the_box_top_around_the_disc_corrects_the_discs_own_noisy_depth():
+    # The disc's 16 pixels read 1 cm too deep; the 128 box-top pixels within 4 px of it, plus the disc's
+    # thickness, outvote them: the height is the disc's true one.
+    frame, labels = scene(disc_bias=0.01)
+    position, _ = box_position(frame, labels, CALIBRATION)
+    np.testing.assert_allclose(position, ray_at_height(99.5, 59.5, DISC), atol=1e-6)
+
+
+def test_box_top_pixels_further_than_4_px_from_the_disc_or_off_its_height_are_left_out():
+    # Box pixels 5 px or more from the disc read 1.5 cm high, more than the disc's 16 pixels: counted,
+    # they would raise the height; they are too far out (and beyond the 2 cm window of the top face).
+    frame, labels = scene(disc_bias=0.0)
+    ring = np.zeros(labels.shape, dtype=bool)
+    ring[BOX_ROWS, BOX_COLS] = True
+    ring[53:67, 93:107] = False  # the disc's 4 x 4 and 5 px around it
+    frame.depth_m[ring] = CAMERA[2] - TOP - 0.015
+    position, _ = box_position(frame, labels, CALIBRATION)
+    np.testing.assert_allclose(position, ray_at_height(99.5, 59.5, DISC), atol=1e-6)
+    # And box sides far below the top (here a whole face 5 cm lower) do not count either.
+    frame, labels = scene(disc_bias=0.01)
+    around = np.zeros(labels.shape, dtype=bool)
+    around[54:66, 94:106] = True
+    frame.depth_m[around & (labels == OBJECT)] += 0.05
+    position, _ = box_position(frame, labels, CALIBRATION)
+    np.testing.assert_allclose(position, ray_at_height(99.5, 59.5, DISC - 0.01), atol=1e-6)
+
+
+def test_without_the_disc_the_box_is_the_centre_of_its_highest_points():
+    frame, labels = scene(disc=False)
+    frame.depth_m[BOX_ROWS, 90:94] = CAMERA[2] - 0.05  # a side face, lower: not the top
+    position, used = box_position(frame, labels, CALIBRATION)
+    assert used == 400
+    expected = ray_at_height(101.5, 59.5, TOP)  # the centre of columns 94-109 of the top face
+    np.testing.assert_allclose(position, expected, atol=1e-6)
+
+
+def test_a_disc_without_depth_or_of_one_pixel_gives_the_box_top_instead():
+    frame, labels = scene(disc_bias=0.0)
+    frame.depth_m[DISC_ROWS, DISC_COLS] = 0.0  # a hole where the disc is
+    position, used = box_position(frame, labels, CALIBRATION)
+    assert used == 400 - 16
+    assert position[2] == pytest.approx(TOP)
+    frame, labels = scene()
+    labels[DISC_ROWS, DISC_COLS] = OBJECT
+    labels[60, 100] = INDICATOR
+    position, used = box_position(frame, labels, CALIBRATION)
+    assert used == 399 and position[2] == pytest.approx(TOP, abs=0.01)  # the box without that pixel
+
+
+def test_two_disc_pixels_are_enough():
+    frame, labels = scene()
+    labels[DISC_ROWS, DISC_COLS] = OBJECT
+    labels[60, 100:102] = INDICATOR
+    position, used = box_position(frame, labels, CALIBRATION)
+    assert used == 2
+    np.testing.assert_allclose(position[:2], ray_at_height(100.5, 60.0, DISC)[:2], atol=0.01)
+
+
+@pytest.mark.parametrize(("pixels", "seen"), [(5, False), (6, True)])
+def test_a_box_of_fewer_than_6_pixels_is_not_seen(pixels, seen):
+    frame, labels = scene(disc=False)
+    labels[labels == OBJECT] = 0
+    labels[60, 100:100 + pixels] = OBJECT
+    position, used = box_position(frame, labels, CALIBRATION)
+    assert (position is not None) == seen and used == (pixels if seen else 0)
+
+
+def test_a_box_without_depth_is_not_seen():
+    frame, labels = scene(disc=False, box_depth=False)
+    assert box_position(frame, labels, CALIBRATION) == (None, 0)
+
+
+def test_a_disc_whose_ray_never_comes_down_to_its_height_is_not_used():
+    # A camera looking up: the ray through the disc's pixels rises; the box top is still used.
+    frame, labels = scene()
+    T = T_BASE_CAM.copy()
+    T[:3, :3] = np.diag([1.0, 1.0, 1.0])  # optical axis up
+    T[:3, 3] = [1.0, 0.0, -1.5]
+    position, used = box_position(frame, labels, AgentCalibration(T, np.eye(4)))
+    assert used == 400 - 16
+
+
+def test_perceive_finds_the_box_and_the_rope_on_the_floor():
+    frame, _ = scene()
+    view = perceive(frame, CALIBRATION, ColourThresholds())
+    np.testing.assert_allclose(view.box_base, ray_at_height(99.5, 59.5, DISC), atol=1e-6)
+    assert view.box_pixels == 16 and view.rope_visible
+    # Every second rope pixel in each direction: rows 60, columns 20, 22, ..., 86, on the floor.
+    expected = np.array([ray_at_height(u, 60, 0.0) for u in range(20, 88, 2)])
+    np.testing.assert_allclose(view.rope_points_base, expected, atol=1e-6)
+    assert view.labels.shape == (K.height, K.width) and (view.labels == ROPE).sum() == 3 * 68
+
+
+def test_perceive_without_enough_rope_says_so():
+    frame, _ = scene()
+    frame.rgb[59:62, 20:88] = 110
+    frame.rgb[59:62, 40:43] = (240, 90, 10)  # 9 rope pixels, of which every second row and column: 4
+    view = perceive(frame, CALIBRATION, ColourThresholds())
+    assert not view.rope_visible
+
+
+def rope_line(n, radius=0.5):
+    return np.column_stack([np.full(n, radius), np.linspace(-0.1, 0.1, n), np.zeros(n)])
+
+
+@pytest.mark.parametrize(("n", "seen"), [(7, False), (8, True)])
+def test_own_rope_needs_30_pixels_at_the_sampling_stride(n, seen):
+    # Every second pixel in each direction is sampled: 8 points stand for 32 pixels, 7 for 28.
+    assert own_rope_seen(rope_line(n), np.array([1.2, 0.0, 0.1])) == seen
+    assert own_rope_seen(rope_line(n), None) == seen
+
+
+def test_own_rope_is_the_rope_nearer_the_base_than_the_box_less_the_margin():
+    box = np.array([1.2, 0.0, 0.1])
+    assert own_rope_seen(rope_line(10, radius=1.0), box)  # 1.0 m out: within 1.2 - 0.15
+    assert not own_rope_seen(rope_line(10, radius=1.1), box)  # another agent's rope, near the box
+    assert own_rope_seen(rope_line(10, radius=1.1), box, margin=0.05)
+    assert own_rope_seen(rope_line(10, radius=1.1), None)  # the box unseen: any rope counts
+    far = rope_line(10, radius=0.95)
+    far[:, 2] = -2.0  # only the horizontal distance counts, not the height
+    assert own_rope_seen(far, box)
