@@ -238,3 +238,13 @@ def test_an_rrd_on_a_full_disk_is_one_line_after_the_run_and_the_run_keeps_its_l
     assert len(said) == 1 and said[0].startswith(f"--rrd: {rrd} is incomplete (rerun's file writer stopped")
     assert not result.stderr.strip()  # none of rerun's own log lines
     assert [e for e in events(tmp_path / "run") if e["type"] == "step"]
+
+
+def test_a_resumed_session_run_saves_its_view_beside_the_first_not_over_it(tmp_path):
+    from app.control.live_view import session_rrd
+
+    assert session_rrd(tmp_path) == tmp_path / "view.rrd"
+    (tmp_path / "view.rrd").write_bytes(b"RRF2")
+    assert session_rrd(tmp_path) == tmp_path / "view-2.rrd"
+    (tmp_path / "view-2.rrd").write_bytes(b"RRF2")
+    assert session_rrd(tmp_path) == tmp_path / "view-3.rrd"
