@@ -7,6 +7,7 @@ from typing import Optional
 
 import typer
 
+from app.cli.cluster_option import cluster_option, cluster_or_none
 from app.core.settings import PROTOCOLS
 from app.policy.registry import method_names
 
@@ -29,6 +30,7 @@ def sweep_command(
     protocol: str = typer.Option("paper", "--protocol", help=f"Episode rules for every method: {' or '.join(PROTOCOLS)}."),
     episode_plots: bool = typer.Option(False, "--episode-plots/--no-episode-plots",
                                        help="A top-down PNG per episode under cells/<shift>/episodes/<method>/."),
+    cluster: Optional[str] = cluster_option(),
 ) -> None:
     """Success rate of each method at nominal and under each reality-gap shift (fake world); resumes
     from finished episodes."""
@@ -45,8 +47,9 @@ def sweep_command(
     if only is not None and not shift_catalogue().standard_set(only):
         raise typer.BadParameter(f"{shifts!r} selects no cell of the standard set", param_hint="--shifts")
     out = prepare_out(out)
-    result = sweep(task, chosen, episodes, seed, workers, out, console, models or DEFAULT_MODELS, protocol, only,
-                   episode_plots)
+    with cluster_or_none(cluster, workers) as on:
+        result = sweep(task, chosen, episodes, seed, workers, out, console, models or DEFAULT_MODELS, protocol, only,
+                       episode_plots, on)
     console.print(sweep_table(result))
     minutes = result["wall_s"] / 60
     console.print(f"wrote {out / 'sweep.json'}, {out / 'sweep.md'}, {out / 'sweep.png'} and cells/ (one evaluation "

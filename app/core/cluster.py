@@ -104,6 +104,22 @@ def _run_task(function: Callable, args: tuple) -> tuple[Any, str, int]:
     return function(*args), ray.get_runtime_context().get_node_id(), os.getpid()
 
 
+class Tally:
+    """Counts per key, kept by a Ray actor (Cluster.tally)."""
+
+    def __init__(self):
+        self.counts: dict = {}
+
+    def add(self, key, n: int = 1) -> None:
+        self.counts[key] = self.counts.get(key, 0) + n
+
+    def restart(self, key) -> None:
+        self.counts[key] = 0
+
+    def read(self) -> dict:
+        return dict(self.counts)
+
+
 @dataclass
 class Cluster:
     """A connected Ray cluster (or a local instance) whose nodes passed the probe."""
@@ -150,17 +166,26 @@ class Cluster:
             blobs.append(data)
         return SharedFolder(digest.hexdigest(), tuple(p.name for p in files), tuple(ray.put(b) for b in blobs))
 
-    def run(self, function: Callable, argument_lists: Iterable[tuple]) -> Iterator[tuple[int, Any, str]]:
+    def tally(self) -> Any:
+        """A counter that tasks add to as they go (`tally.add.remote(key, n)`; a retried task starts its
+        key again with `tally.restart.remote(key)`), for a progress bar finer than whole tasks."""
+        import ray
+
+        return ray.remote(num_cpus=0)(Tally).remote()
+
+    def run(self, function: Callable, argument_lists: Iterable[tuple],
+            while_waiting: Callable[[], None] = lambda: None) -> Iterator[tuple[int, Any, str]]:
         """Run `function(*args)` for every args as Ray tasks (one CPU each); yield (position of args,
-        result, node label) as tasks finish. A task's exception is raised here (a UserError as itself);
-        an interrupted run cancels what has not finished."""
+        result, node label) as tasks finish, calling `while_waiting` about every half second. A task's
+        exception is raised here (a UserError as itself); an interrupted run cancels what has not finished."""
         import ray
         from ray.exceptions import RayError, RayTaskError
 
         pending = {self._remote.remote(function, args): i for i, args in enumerate(argument_lists)}
         try:
             while pending:
-                ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
+                ready, _ = ray.wait(list(pending), num_returns=1, timeout=0.5)
+                while_waiting()
                 for ref in ready:
                     position = pending.pop(ref)
                     try:

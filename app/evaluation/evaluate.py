@@ -242,7 +242,11 @@ def evaluate(task_name: str, methods: list[Method], episodes: int, first_seed: i
     finally:  # what finished is reported, also when the run is cut short
         summary = p.summary(workers)
         if any(p.records.values()):
-            where = {"cluster": cluster.metadata(), "provenance": cluster.provenance()} if cluster else {}
+            where = {}
+            if cluster is not None:
+                from app.evaluation.on_cluster import cluster_metadata
+
+                where = cluster_metadata(cluster, [r for rs in p.records.values() for r in rs.values()])
             write_json(out / "eval.json", {**summary, "provenance": provenance(), **where})
             write_report(summary, out)
     return summary

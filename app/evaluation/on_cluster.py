@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import shutil
 import tempfile
-from collections.abc import Callable
+from collections import Counter
+from collections.abc import Callable, Iterable
 from dataclasses import replace
 from pathlib import Path
 
@@ -47,3 +48,11 @@ def run_episodes_on(cluster: Cluster, jobs: list[EpisodeJob], done: Callable[[di
         write_json(folder / name, record)  # last: a record on disk means its episode is complete
         done(record)
 
+
+
+def cluster_metadata(cluster: Cluster, records: Iterable[dict]) -> dict:
+    """What eval.json and sweep.json say of the cluster: its address, nodes, CPUs and this run's tasks per
+    node, the episodes per node of every record (earlier runs' too), and the workers' versions."""
+    per_node = Counter(r["node"] for r in records if r.get("node"))
+    return {"cluster": {**cluster.metadata(), "episodes_per_node": dict(sorted(per_node.items()))},
+            "provenance": cluster.provenance()}

@@ -34,10 +34,11 @@ def cell_folder(out: Path, label: str) -> Path:
 
 def sweep(task_name: str, methods: list[Method], episodes: int, first_seed: int, workers: int, out: Path,
           console: Console, models_dir: Path = DEFAULT_MODELS, protocol: str = "paper",
-          only: frozenset[str] | None = None, plot_episodes: bool = False) -> dict:
+          only: frozenset[str] | None = None, plot_episodes: bool = False, cluster=None) -> dict:
     """Run every method at nominal and under each shift of the standard set (`only`: the cells that use
     one of these shifts); write sweep.json, sweep.md and sweep.png into `out`, and each cell's
-    eval.json and eval.md into its folder."""
+    eval.json and eval.md into its folder. The episodes of every cell run in `workers` processes, or as
+    tasks of a connected `cluster` (app/core/cluster.py)."""
     from app.evaluation.evaluate import code_fingerprint
     from app.reporting.eval_report import write_report
     from app.reporting.sweep_report import write_sweep_report
@@ -56,7 +57,8 @@ def sweep(task_name: str, methods: list[Method], episodes: int, first_seed: int,
     jobs = [job for p in plans.values() for job in p.jobs]  # cell by cell: an early stop leaves whole cells
     reused = sum(len(r) for r in finished.values())
     console.print(f"[bold]deri sweep[/] {task_name}: {', '.join(keys)}; {len(cells)} cell(s) (nominal and "
-                  f"{len(cells) - 1} shift(s)) of {episodes} episode(s) from seed {first_seed}, {workers} worker(s)"
+                  f"{len(cells) - 1} shift(s)) of {episodes} episode(s) from seed {first_seed}, "
+                  f"{cluster.header() if cluster else f'{workers} worker(s)'}"
                   + (f"; {reused} finished episode(s) reused" if reused else "")
                   + f"; protocol {protocol}; output in {out}")
 
@@ -65,17 +67,23 @@ def sweep(task_name: str, methods: list[Method], episodes: int, first_seed: int,
 
     start = time.monotonic()
     try:
-        run_jobs(jobs, workers, finished, {key: episodes * len(cells) for key in keys}, file, console)
+        run_jobs(jobs, workers, finished, {key: episodes * len(cells) for key in keys}, file, console, cluster)
     finally:  # what finished is reported, also when the sweep is cut short
+        where = {"provenance": provenance()}
+        if cluster is not None:
+            from app.evaluation.on_cluster import cluster_metadata
+
+            where = cluster_metadata(cluster, [r for p in plans.values() for rs in p.records.values()
+                                               for r in rs.values()])
         summaries = {label: p.summary(workers) for label, p in plans.items()}
         for label, summary in summaries.items():
             if any(m["episodes_finished"] for m in summary["methods"].values()):
-                write_json(cell_folder(out, label) / "eval.json", {**summary, "provenance": provenance()})
+                write_json(cell_folder(out, label) / "eval.json", {**summary, **where})
                 write_report(summary, cell_folder(out, label))
         result = sweep_summary(task_name, protocol, episodes, first_seed, workers, keys, summaries, cells, shifts,
                                time.monotonic() - start)
         if any(c["methods"][k]["episodes_finished"] for c in result["cells"] for k in keys):
-            write_json(out / "sweep.json", {**result, "provenance": provenance()})
+            write_json(out / "sweep.json", {**result, **where})
             write_sweep_report(result, out)
     return result
 

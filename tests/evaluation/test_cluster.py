@@ -14,6 +14,8 @@ from tests.ray_head import HEAD, deri, deri_line, needs_namespaces, run_with_hea
 # seed 1's episodes end within a few steps (tests/evaluation/test_eval.py).
 EVAL = ("eval", "--fake", "--task", "goal-reaching", "--methods", "tda,deri-igp-paper-gip", "--episodes", "1",
         "--seed", "1")
+# The reality-gap sweep's nominal cell and the two box-mass cells, one baseline episode each.
+SWEEP = ("sweep", "--methods", "tda", "--episodes", "1", "--seed", "1", "--shifts", "box-mass")
 
 
 def one_error_line(stderr: str) -> str:
@@ -28,14 +30,17 @@ def one_error_line(stderr: str) -> str:
 def evaluations(tmp_path_factory):
     needs_namespaces()
     root = tmp_path_factory.mktemp("cluster-eval")
-    local = deri(*EVAL, "--workers", "2", "--out", str(root / "workers"))
-    assert local.returncode == 0, local.stderr
+    for args, folder in ((EVAL, "workers"), (SWEEP, "sweep-workers")):
+        local = deri(*args, "--workers", "2", "--out", str(root / folder))
+        assert local.returncode == 0, local.stderr
     on_cluster = deri_line(*EVAL, "--cluster", HEAD, "--out", str(root / "cluster"))
     log = lambda name: shlex.quote(str(root / name))
     script = "\n".join([f"{on_cluster} > {log('first.log')} 2>&1 || exit 11",
-                        f"{on_cluster} > {log('again.log')} 2>&1 || exit 12"])  # everything finished: reused
+                        f"{on_cluster} > {log('again.log')} 2>&1 || exit 12",  # everything finished: reused
+                        f"{deri_line(*SWEEP, '--cluster', HEAD, '--out', str(root / 'sweep-cluster'))} "
+                        f"> {log('sweep.log')} 2>&1 || exit 13"])
     result = run_with_head(script)
-    logs = {n: " ".join((root / f"{n}.log").read_text().split()) for n in ("first", "again")
+    logs = {n: " ".join((root / f"{n}.log").read_text().split()) for n in ("first", "again", "sweep")
             if (root / f"{n}.log").exists()}  # the console wraps long lines
     assert result.returncode == 0, (result.stderr, logs)
     return root, logs
@@ -52,8 +57,9 @@ def test_eval_on_a_ray_head_has_the_episodes_of_workers_2(evaluations):
         assert cluster["methods"][name]["episodes"] == method["episodes"]  # seed, success, offsets, steps, reason
         assert method["episodes"] and method["errors"] == 0
     # metadata: the tasks per node, the workers' versions, and the episode files written here
-    assert sum(cluster["cluster"]["tasks_per_node"].values()) == 2
-    assert all(node.startswith("127.0.0.1/") for node in cluster["cluster"]["tasks_per_node"])
+    assert sum(cluster["cluster"]["episodes_per_node"].values()) == 2
+    assert all(node.startswith("127.0.0.1/") for node in cluster["cluster"]["episodes_per_node"])
+    assert cluster["cluster"]["tasks_per_node"] == {}  # the rerun ran none
     assert cluster["provenance"]["ran_on"] == "ray cluster"
     assert cluster["provenance"]["libraries"] == workers["provenance"]["libraries"]
     for name in ("tda", "deri-igp-paper-gip"):
@@ -62,7 +68,8 @@ def test_eval_on_a_ray_head_has_the_episodes_of_workers_2(evaluations):
         assert record["node"].startswith("127.0.0.1/")
         assert (folder / "episode_00001.png").read_bytes().startswith(b"\x89PNG")
         ours = [json.loads(line)["type"] for line in (folder / "events_00001.jsonl").open()]
-        theirs = [json.loads(line)["type"] for line in (root / "workers" / "episodes" / name / "events_00001.jsonl").open()]
+        log = root / "workers" / "episodes" / name / "events_00001.jsonl"
+        theirs = [json.loads(line)["type"] for line in log.open()]
         assert ours == theirs and "step" in ours
 
 
@@ -70,6 +77,22 @@ def test_a_rerun_on_the_cluster_reuses_the_finished_episodes(evaluations):
     root, logs = evaluations
     assert "2 finished episode(s) reused" in logs["again"], logs["again"]
     assert json.loads((root / "cluster" / "eval.json").read_text())["methods"]["tda"]["episodes_finished"] == 1
+
+
+def test_sweep_on_a_ray_head_has_the_cells_of_workers_2(evaluations):
+    root, logs = evaluations
+    assert f"Ray cluster {HEAD}: 1 node(s), 2 CPU(s)" in logs["sweep"]
+    cluster = json.loads((root / "sweep-cluster" / "sweep.json").read_text())
+    workers = json.loads((root / "sweep-workers" / "sweep.json").read_text())
+    assert len(workers["cells"]) == 3
+    assert [c["shift"] for c in cluster["cells"]] == [c["shift"] for c in workers["cells"]]
+    assert [c["methods"] for c in cluster["cells"]] == [c["methods"] for c in workers["cells"]]
+    assert sum(cluster["cluster"]["tasks_per_node"].values()) == 3
+    assert sum(cluster["cluster"]["episodes_per_node"].values()) == 3
+    for cell in (root / "sweep-workers" / "cells").iterdir():
+        ours = json.loads((root / "sweep-cluster" / "cells" / cell.name / "eval.json").read_text())
+        theirs = json.loads((cell / "eval.json").read_text())
+        assert ours["methods"]["tda"]["episodes"] == theirs["methods"]["tda"]["episodes"]
 
 
 def test_a_node_with_another_library_version_is_named_in_one_line(tmp_path):

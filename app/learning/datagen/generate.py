@@ -156,9 +156,9 @@ def generate(out: Path, instances: int, config: GenerationConfig, workers: int =
                     manifest["cluster"]["shard_nodes"][str(result["entry"]["index"])] = node
                     _note_cluster(manifest, cluster)
                     record(result)
-                    progress.advance(task, result["entry"]["instances"])
 
-                make_shards_on(cluster, config, out, todo, record_from)
+                make_shards_on(cluster, config, out, todo, record_from,
+                               lambda n: progress.update(task, completed=max(n, progress.tasks[0].completed)))
             elif workers == 1 or len(todo) <= 1:
                 from app.learning.datagen.worker import generate_shard
 
