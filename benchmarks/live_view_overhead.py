@@ -2,7 +2,8 @@
 
 The same episodes run alternately without a live view and with one writing an .rrd (rounds
 interleaved, so that a machine busy with other work slows both alike). Reported per step: the wall
-time of each, the time spent in the live view's own calls, wall and CPU (logging is handed to rerun's
+time and the CPU time (every thread of the process) of each, the time spent in the live view's own
+calls, wall and CPU (logging is handed to rerun's
 writer thread, so this is what the episode loop waits for), the time to finish the file at the end,
 and the file's size.
 Run: `.venv/bin/python benchmarks/live_view_overhead.py [--episodes N] [--max-steps N] [--rounds N]`.
@@ -60,7 +61,7 @@ def one_run(folder: Path, seeds: range, settings: Settings, with_view: bool) -> 
     observer, rrd = None, folder / "view.rrd"
     if with_view:
         observer = Timed(LiveView(RerunRecording(rrd, view=False)))
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     summary = run_episodes(RigRequest(fake=True, n_agents=2), settings, policy, seeds, folder, quiet,
                            observer=observer)
     closing = 0.0
@@ -68,9 +69,9 @@ def one_run(folder: Path, seeds: range, settings: Settings, with_view: bool) -> 
         t = time.perf_counter()
         observer.inner.close()
         closing = time.perf_counter() - t
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu  # cpu: every thread, rerun's writers too
     steps = sum(e["steps"] for e in summary["episodes"])
-    return {"steps": steps, "wall": wall, "in_view": observer.seconds if observer else 0.0,
+    return {"steps": steps, "wall": wall, "cpu": cpu, "in_view": observer.seconds if observer else 0.0,
             "in_view_cpu": observer.cpu_seconds if observer else 0.0, "closing": closing,
             "bytes": rrd.stat().st_size if with_view else 0}
 
@@ -97,18 +98,21 @@ def main() -> None:
 
     table = Table(title=f"deri run --fake, deri-igp-gip, 2 agents: {args.episodes} episode(s) of at most "
                         f"{args.max_steps} steps, {args.rounds} rounds (medians per step)")
-    for col in ("", "wall s/step", "in the live view ms/step (CPU)", "finishing the file ms/step", "rrd MB/step"):
+    for col in ("", "wall s/step", "CPU s/step (all threads)", "in the live view ms/step (CPU)",
+                "finishing the file ms/step", "rrd MB/step"):
         table.add_column(col, justify="right")
     base, view = per_step(results[False], "wall"), per_step(results[True], "wall")
-    table.add_row("without --rrd", f"{base:.3f}", "-", "-", "-")
-    table.add_row("with --rrd", f"{view:.3f}", f"{1000 * per_step(results[True], 'in_view'):.1f} "
+    base_cpu, view_cpu = per_step(results[False], "cpu"), per_step(results[True], "cpu")
+    table.add_row("without --rrd", f"{base:.3f}", f"{base_cpu:.3f}", "-", "-", "-")
+    table.add_row("with --rrd", f"{view:.3f}", f"{view_cpu:.3f}", f"{1000 * per_step(results[True], 'in_view'):.1f} "
                   f"({1000 * per_step(results[True], 'in_view_cpu'):.1f})",
                   f"{1000 * per_step(results[True], 'closing'):.1f}", f"{per_step(results[True], 'bytes') / 1e6:.2f}")
     console.print(table)
     console.print(f"overhead of --rrd: {1000 * (view - base):+.0f} ms per step of wall time "
                   f"({100 * (view - base) / base:+.1f} %), of which "
                   f"{1000 * per_step(results[True], 'in_view'):.0f} ms in the live view's calls "
-                  f"({1000 * per_step(results[True], 'in_view_cpu'):.0f} ms of CPU)")
+                  f"({1000 * per_step(results[True], 'in_view_cpu'):.0f} ms of CPU); CPU time of the whole "
+                  f"process {1000 * (view_cpu - base_cpu):+.0f} ms per step ({100 * (view_cpu - base_cpu) / base_cpu:+.1f} %)")
 
 
 if __name__ == "__main__":
