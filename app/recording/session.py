@@ -593,14 +593,18 @@ class Session:
         return read_log(self.events_path)
 
     def frame_sink(self, episode: int, step: int):
-        """Where the frames seen after `step` of `episode` go; each written whole or not at all."""
+        """Where the frames seen after `step` of `episode` go; each written whole or not at all. A
+        resumed attempt's frames go to frames/attemptN/, so that none of an earlier attempt's is
+        written over and each frame's attempt is that of the events beside it."""
+        attempt = self.meta().get("attempt") or 1
+        folder = self.frames_dir if attempt == 1 else self.frames_dir / f"attempt{attempt}"
         try:
-            self.frames_dir.mkdir(exist_ok=True)
+            folder.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise WriteFailed(f"cannot write {self.frames_dir}: {exc.strerror or exc}") from None
+            raise WriteFailed(f"cannot write {folder}: {exc.strerror or exc}") from None
 
         def save(agent: int, frame: Frame) -> None:
-            stem = self.frames_dir / f"e{episode:04d}_s{step:03d}_a{agent}"
+            stem = folder / f"e{episode:04d}_s{step:03d}_a{agent}"
             bgr = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)
             depth_mm = np.clip(np.round(frame.depth_m * 1000.0), 0, 65535).astype(np.uint16)
             for path, image, params in ((Path(str(stem) + "_rgb.jpg"), bgr, [cv2.IMWRITE_JPEG_QUALITY, 90]),

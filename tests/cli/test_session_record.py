@@ -186,6 +186,8 @@ def test_kill_9_reads_interrupted_and_the_resumed_attempt_is_the_one_counted(tmp
     meta = json.loads((folder / "session.json").read_text())
     assert [(a["number"], a["outcome"]) for a in meta["attempts"]] == [(1, "interrupted"), (2, "finished")]
     assert meta["attempts"][1]["seeds"] == [1] and meta["status"] == "run complete"
+    resumed = {p.name for p in (folder / "frames" / "attempt2").iterdir()}
+    assert {f"e0001_s{e['step']:03d}_a0_rgb.jpg" for e in counted} <= resumed  # beside, not over, attempt 1's
 
     show = deri("session", "show", "--study", "pilot", "--participant", "P001", "--root", root)
     assert "status: run complete" in show.stdout

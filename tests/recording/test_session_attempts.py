@@ -141,3 +141,19 @@ def test_a_bad_step_or_human_event_is_named_and_the_rest_counted(tmp_path):
     assert "'step' is 'one'" in read.bad[0][1] and "'start' is 'soon'" in read.bad[1][1]
     assert "'attempt' is 0" in read.bad[2][1]
     assert len(read.steps) == 1 and read.episodes[0]["steps"] == 1
+
+
+def test_a_resumed_attempts_frames_do_not_write_over_an_earlier_attempts(session):
+    import numpy as np
+
+    from app.core.frames import Frame, Intrinsics
+
+    frame = Frame(np.zeros((4, 6, 3), np.uint8), np.ones((4, 6)), Intrinsics(6, 4, 5.0, 5.0, 2.5, 1.5), 0.0)
+    session.begin_attempt({})
+    session.frame_sink(1, 2)(0, frame)
+    session.update(status="interrupted")
+    session.begin_attempt({})
+    session.frame_sink(1, 2)(0, frame)
+    names = sorted(str(p.relative_to(session.frames_dir)) for p in session.frames_dir.rglob("*.*"))
+    assert names == ["attempt2/e0001_s002_a0_depth.png", "attempt2/e0001_s002_a0_rgb.jpg",
+                     "e0001_s002_a0_depth.png", "e0001_s002_a0_rgb.jpg"]
