@@ -150,7 +150,7 @@ def _operator_answer(prompt: str) -> str | None:
     """One line the operator types after `prompt`; None at the end of input (stdin closed)."""
     from rich.markup import escape
 
-    console.print(f"[bold yellow]{escape(prompt)}[/]", end="", highlight=False)
+    console.print(f"[bold yellow]{escape(prompt)}[/]", end="", highlight=False, soft_wrap=True)
     answer = sys.stdin.readline()
     console.print()
     return answer if answer else None

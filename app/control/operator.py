@@ -45,8 +45,9 @@ class NoAnswer(UserError):
     """The end of input (stdin closed) at an operator's question: nothing more moves; the run ends."""
 
 
-class OperatorDeclined(Exception):
-    """The operator answered n: the motion asked about is not made, nor the rest of its step."""
+class OperatorDeclined(UserError):
+    """The operator answered n: the motion asked about is not made, nor the rest of its step. Inside a
+    step the episode ends there; elsewhere (an arm's retreat between steps) the run ends with this line."""
 
 
 class StepDisplay:
@@ -129,7 +130,7 @@ class OperatorControl:
             where = f"step {self._step}" if self._step else "the episode's start"
             if not self.yes_no(f"{name}, {where}, {phase}: {motion}?", f"the confirmation of {name}'s {phase} at {where}",
                                "this motion was not made"):
-                raise OperatorDeclined(f"the operator declined {name}'s {phase} at {where}")
+                raise OperatorDeclined(f"the operator declined {name}'s {phase} at {where}: it stays where it is")
         return approve
 
     def begin_episode(self, rig: Rig) -> None:
