@@ -89,12 +89,14 @@ class KeySignal:
         self._thread: threading.Thread | None = None
         self._own_stdin = None  # sys.stdin as it was, while a stand-in is there
         self.presses = 0
+        self.ended = False  # the end of input came (stdin closed): no press can come any more
 
     def start(self) -> KeySignal:
         if self._thread is None:
             try:
                 self._fd = self.stream.fileno()
             except (AttributeError, OSError, ValueError):
+                self.ended = True
                 return self  # nothing to read (stdin replaced by an object without a file): no presses
             if self.stream is sys.stdin:
                 self._own_stdin = sys.stdin
@@ -128,6 +130,7 @@ class KeySignal:
                         ready, _, _ = select.select([self._fd], [], [], 0.05)
                         if ready:
                             if not os.read(self._fd, 1024):
+                                self.ended = True
                                 return  # end of input: no more presses can come
                             self.presses += 1
                             self._pending.set()

@@ -38,6 +38,10 @@ class HumanKeptActing(Exception):
     """The human did not leave the robot a turn within the longest wait."""
 
 
+class KeysEnded(UserError):
+    """Key presses were the only cue, and the terminal's input ended."""
+
+
 class TurnTaking:
     def __init__(self, clock: Clock, detector: ActivityDetector, timeout: float = DEFAULT_TIMEOUT_S,
                  poll_period: float = POLL_PERIOD_S, max_wait: float = 300.0, watch_period: float = WATCH_PERIOD_S):
@@ -51,6 +55,7 @@ class TurnTaking:
         self._current: list | None = None  # [start, last seen, reasons] of the human action in progress
         self._last_look: float | None = None
         self._detected: tuple[float, tuple[str, ...]] | None = None
+        self._said_keys_ended = False
 
     def attach(self, log: Callable[[dict], None]) -> None:
         """Where this episode's human actions, waits and stops are written."""
@@ -83,6 +88,7 @@ class TurnTaking:
         while True:
             reading = self.detector.poll(robot_moving=False)
             now = self.clock.now()
+            self._check_keys(now)
             if reading.active:
                 idle_since = None
                 self._seen(now, reading.reasons)
@@ -101,10 +107,24 @@ class TurnTaking:
                 raise HumanKeptActing(f"the human partner kept acting for {self.max_wait:.0f} s")
             self.clock.sleep(self.poll_period)
 
+    def _check_keys(self, now: float) -> None:
+        """The end of input on the key signal is logged once; with no camera watching as well, nothing
+        could tell the robots any more that the partner acts, and the run ends."""
+        signal = self.detector.signal
+        if signal is None or not signal.ended:
+            return
+        if not self._said_keys_ended:
+            self._said_keys_ended = True
+            self.log({"type": "keys_ended", "time": now})
+        if not self.detector.cameras:
+            raise KeysEnded("end of input (stdin is closed): --human keys can no longer hear the partner; "
+                            "the run ends here, the arms stopped")
+
     def human_active(self) -> bool:
         """The watch condition during robot motion (mask motion is the robot's own then): the key
         signal at every call, the cameras at most every `watch_period`."""
         now = self.clock.now()
+        self._check_keys(now)
         look = self._last_look is None or now - self._last_look >= self.watch_period
         reading = self.detector.poll(robot_moving=True, look=look)
         if look:

@@ -143,9 +143,9 @@ def test_a_key_pressed_mid_motion_stops_the_arm_and_is_logged(robot, tmp_path):
                     break
             time.sleep(0.05)
         assert moved == 3, "the arm never moved"
+        code, _, err = finish(proc)
     finally:
-        os.close(write_end)  # then the end of input: no more presses
-    code, _, err = finish(proc)
+        os.close(write_end)
     assert code == 0, err
     events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
     [stop] = [e for e in events if e["type"] == "human_stop"]
@@ -156,6 +156,17 @@ def test_a_key_pressed_mid_motion_stops_the_arm_and_is_logged(robot, tmp_path):
     assert waits and waits[0]["end"] - human["end"] >= 1.0  # the timeout after the press, before moving again
     motions = robot.state()["motions"]
     assert sum(m["stop_commanded"] is not None for m in motions) == 1
+
+
+def test_the_end_of_input_with_keys_alone_stops_the_run_in_one_line_and_is_logged(robot, tmp_path):
+    code, _, err = finish(start_deri("run", "--robot", "ur5e", "--host", robot.host, "--camera", "fake", "--human",
+                                     "keys", "--policy", "tda", "--seed", "5", "--out", tmp_path))  # stdin closed
+    assert code == 1
+    [line] = error_lines(err)
+    assert "end of input" in line and "--human keys" in line
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    assert [e["type"] for e in events].count("keys_ended") == 1
+    assert not [e for e in events if e["type"] == "step"]  # nothing was done without a way to hear the partner
 
 
 def test_human_camera_without_a_calibrated_glove_is_one_line(tmp_path):
