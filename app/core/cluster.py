@@ -288,6 +288,9 @@ def connect(address: str, local_cpus: int = 1) -> Cluster:
         else:
             ray.init(address=address, **options)
     except (RayError, ConnectionError, RuntimeError, ValueError) as exc:
+        if address == "auto" and "Could not find any running Ray instance" in str(exc):
+            raise UserError("--cluster auto: this machine has joined no Ray cluster (`ray start --address "
+                            "HEAD:6379` joins one); or give the head's HOST:PORT") from None
         raise UserError(f"--cluster {address}: {_first_line(exc)}") from None
     try:
         remote = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(_run_task)
