@@ -116,8 +116,9 @@ class ProgressDisplay(StepDisplay):
                                highlight=False)
 
     def clear(self) -> None:
+        """Hidden until the next step, whose elapsed time starts again from zero."""
         self._said = None
-        self.progress.update(self.task, visible=False)
+        self.progress.reset(self.task, total=1.0, completed=0, visible=False)
 
     @contextmanager
     def paused(self) -> Iterator[None]:
