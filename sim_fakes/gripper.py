@@ -3,6 +3,7 @@
 Closing judges the fingers' geometry at the moment they start to close (rope_between_fingers): the
 rope's axis must pass between the two pads, inside their width and height, and neither pad may
 come down on a rope (a rope lying along the closing direction is under the pads, not between them).
+A tool that keeps one yaw therefore misses ropes that run along its closing axis.
 A held rope is tied to the hand by an equality `connect` (declared inactive for every hand/link pair
 in the model), anchored where the rope lies so that nothing jumps. The fingers hold it by friction,
 so a pull harder than HOLD_FORCE_N makes the rope slide through them towards its free end; a rope
@@ -71,9 +72,10 @@ def rope_between_fingers(world: SimWorld, agent: int, opening: float) -> RopeGri
         local = (points - p_hand) @ R_hand  # in the TCP frame
         x, y, z = local[..., 0], local[..., 1], local[..., 2]
         in_height = np.abs(z - zc) <= hz
-        # A pad at +-opening/2 on the closing axis (y) that would come down on the rope.
-        pad_y = np.abs(np.abs(y) - opening / 2) <= hy + r
-        landed |= bool((in_height & pad_y & (np.abs(x) <= hx + r)).any())
+        # A pad at +-opening/2 on the closing axis (y) coming down on the rope: its axis under the
+        # pad. A rope only touching a pad's edge rolls off it into the gap.
+        under_pad = (np.abs(np.abs(y) - opening / 2) <= hy) & (np.abs(x) <= hx)
+        landed |= bool((in_height & under_pad).any())
         between = in_height & (np.abs(x) <= hx) & (np.abs(y) <= opening / 2 - hy - r)
         if between.any():
             score = np.where(between, x**2 + y**2, np.inf)
