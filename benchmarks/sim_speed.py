@@ -5,6 +5,9 @@ steps; (2) the wall time of a standard IGP step: observe with both cameras (rend
 grasp the rope, lift, pull 0.5 m, release, retreat and settle; (3) the same for the steps TDA
 chooses (its pulls are as long as the object-to-target distance, up to the reach). Run:
 `make bench` or `.venv/bin/python benchmarks/sim_speed.py [--episodes N]`.
+
+Each figure comes twice: from the wall clock, and from the process's CPU time, which is what the
+wall clock would read on an idle core (on a machine shared with other jobs the two differ).
 """
 
 from __future__ import annotations
@@ -39,53 +42,76 @@ def main() -> None:
     settings = Settings()
     policy = TensionDriven(settings.grasp_height, settings.pull_height, settings.reach_margin)
     thresholds = ColourThresholds()
-    rest_factors, igp_factors, step_walls, observe_walls, standard_walls = [], [], [], [], []
+    wall = _Figures()
+    cpu = _Figures()
     for seed in range(args.episodes):
         with open_episode(RigRequest(fake=True, n_agents=2), settings, seed) as rig:
             world = rig.clock.world
-            t = time.perf_counter()
+            t = _clocks()
             rig.clock.sleep(5.0)
-            rest_factors.append(5.0 / (time.perf_counter() - t))
+            for figures, seconds in zip((wall, cpu), _since(t)):
+                figures.rest.append(5.0 / seconds)
             for agent in rig.agents:
                 retreat(agent.arm, settings)
             standard = _standard_step(rig, policy, settings, thresholds)
             if standard is not None:
-                standard_walls.append(standard)
+                wall.standard.append(standard[0])
+                cpu.standard.append(standard[1])
             for _ in range(args.steps):
-                t0 = time.perf_counter()
+                t0 = _clocks()
                 obs = observe(rig, settings, thresholds)
-                t1 = time.perf_counter()
+                t1 = _clocks()
                 action = policy.decide(obs)
                 if action is None:
                     break
                 sim0 = world.time
                 agent = rig.agents[action.agent]
                 execute_igp(agent.arm, agent.gripper, rig.clock, action, settings)
-                t2 = time.perf_counter()
-                observe_walls.append(t1 - t0)
-                step_walls.append(t2 - t0)
-                igp_factors.append((world.time - sim0) / (t2 - t1))
+                for figures, observing, stepping, acting in zip((wall, cpu), _since(t0, t1), _since(t0), _since(t1)):
+                    figures.observe.append(observing)
+                    figures.step.append(stepping)
+                    figures.igp.append((world.time - sim0) / acting)
     table = Table(title="fake world, default two agents, one core")
     table.add_column("measure")
-    table.add_column("median", justify="right")
-    table.add_column("min / max", justify="right")
+    table.add_column("median (wall)", justify="right")
+    table.add_column("min / max (wall)", justify="right")
+    table.add_column("median (CPU)", justify="right")
     table.add_column("n", justify="right")
 
-    def row(name, values, unit, digits=2):
+    def row(name, attr, unit, digits=2):
+        values, cpu_values = getattr(wall, attr), getattr(cpu, attr)
+        if not values:
+            return
         table.add_row(name, f"{statistics.median(values):.{digits}f}{unit}",
-                      f"{min(values):.{digits}f} / {max(values):.{digits}f}", str(len(values)))
+                      f"{min(values):.{digits}f} / {max(values):.{digits}f}",
+                      f"{statistics.median(cpu_values):.{digits}f}{unit}", str(len(values)))
 
-    row("physics at rest, x real time", rest_factors, "x", 1)
-    row("physics during IGP steps, x real time", igp_factors, "x", 1)
-    row("observe: 2 renders + perception (s)", observe_walls, " s", 3)
-    row("standard IGP step, 0.5 m pull, incl. observing (s)", standard_walls, " s", 3)
-    row("TDA's IGP steps incl. observing (s)", step_walls, " s", 3)
+    row("physics at rest, x real time", "rest", "x", 1)
+    row("physics during IGP steps, x real time", "igp", "x", 1)
+    row("observe: 2 renders + perception (s)", "observe", " s", 3)
+    row("standard IGP step, 0.5 m pull, incl. observing (s)", "standard", " s", 3)
+    row("TDA's IGP steps incl. observing (s)", "step", " s", 3)
     Console().print(table)
 
 
-def _standard_step(rig, policy, settings, thresholds) -> float | None:
-    """Wall time of observe + grasp where TDA would + lift + a 0.5 m pull towards the base."""
-    t0 = time.perf_counter()
+class _Figures:
+    def __init__(self):
+        self.rest, self.igp, self.observe, self.standard, self.step = [], [], [], [], []
+
+
+def _clocks() -> tuple[float, float]:
+    return time.perf_counter(), time.process_time()
+
+
+def _since(start: tuple[float, float], end: tuple[float, float] | None = None) -> tuple[float, float]:
+    """(wall, CPU) seconds from start to end (now when end is None)."""
+    end = end or _clocks()
+    return end[0] - start[0], end[1] - start[1]
+
+
+def _standard_step(rig, policy, settings, thresholds) -> tuple[float, float] | None:
+    """(wall, CPU) time of observe + grasp where TDA would + lift + a 0.5 m pull towards the base."""
+    t0 = _clocks()
     obs = observe(rig, settings, thresholds)
     action = policy.decide(obs)
     if action is None:
@@ -96,7 +122,7 @@ def _standard_step(rig, policy, settings, thresholds) -> float | None:
     agent = rig.agents[action.agent]
     execute_igp(agent.arm, agent.gripper, rig.clock, IGPAction(action.agent, action.grasp, (lifted, pull)),
                 settings)
-    return time.perf_counter() - t0
+    return _since(t0)
 
 
 if __name__ == "__main__":
