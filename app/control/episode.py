@@ -124,7 +124,7 @@ def run_episode(
         turns.attach(human_event)
     if operator is not None:
         operator.attach(rig, log, seed)
-        operator.begin_episode(rig)  # every arm to its ready pose, from wherever it rests
+        operator.begin_episode(rig, turns)  # every arm to its ready pose, from wherever it rests
     for i, agent in enumerate(rig.agents):  # arms start out of the cameras' view, but for one holding its rope's end
         if operator is not None and not operator.moves:
             break  # a plan-only run moves nothing

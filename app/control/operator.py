@@ -27,6 +27,7 @@ import numpy as np
 
 from app.control.igp import Status
 from app.core.errors import UserError
+from app.hardware.interfaces import MotionAborted
 from app.hardware.motion_guard import PoseRefused
 from app.policy.base import IGPAction, Observation
 from app.recording.event_log import EventLog
@@ -133,9 +134,10 @@ class OperatorControl:
                 raise OperatorDeclined(f"the operator declined {name}'s {phase} at {where}: it stays where it is")
         return approve
 
-    def begin_episode(self, rig: Rig) -> None:
+    def begin_episode(self, rig: Rig, turns=None) -> None:
         """Bring every arm to its ready pose by a joint move, asked first (step, motion), unless it is
-        there already; in a plan-only run nothing moves."""
+        there already; in a plan-only run nothing moves. With a human partner (`turns`, a TurnTaking)
+        the move waits for the robots' turn and stops when the partner acts, then goes on at the next turn."""
         if self.plan_only:
             self.say("plan only: the arms do not move; each episode's plan is drawn and said")
             return
@@ -151,7 +153,7 @@ class OperatorControl:
             if self.confirm == "step":  # one question for this move, put once the guard has admitted it
                 agent.arm.guard = replace(guard, approve=self._approver(i, agent.name))
             try:
-                agent.arm.move_joints(ready, READY_JOINT_SPEED)
+                self._move_on_the_robots_turn(agent, i, ready, turns)
             except PoseRefused as exc:
                 raise UserError(f"{agent.name} cannot go to its ready pose from where it stands: {exc}; nothing "
                                 "moved (bring it closer with the pendant, or set ready_joints_deg in the rig "
@@ -167,6 +169,25 @@ class OperatorControl:
                                  "to_deg": np.degrees(ready).round(2).tolist()})
             self.say(f"{agent.name} at its ready pose ({_degrees(ready)} deg)")
         self._phase = {}
+
+    def _move_on_the_robots_turn(self, agent, index: int, ready: np.ndarray, turns) -> None:
+        if turns is None:
+            agent.arm.move_joints(ready, READY_JOINT_SPEED)
+            return
+        from app.control.turn_taking import HumanKeptActing
+
+        while True:
+            try:
+                turns.wait_for_turn()
+                with turns.watch(agent.arm, index):
+                    agent.arm.move_joints(ready, READY_JOINT_SPEED)
+                return
+            except MotionAborted:
+                self.say(f"{agent.name} stopped on its way to the ready pose for the human partner; it goes on "
+                         "at the robots' next turn")
+            except HumanKeptActing:
+                raise UserError(f"the human partner kept acting: {agent.name} did not reach its ready pose; the "
+                                "run ends here, everything logged so far is kept") from None
 
     def review(self, rig: Rig, obs: Observation, action: IGPAction, step: int) -> str | None:
         """Before step `step`: draw its plan, say it in the base frame, and ask (step). None: go on;
