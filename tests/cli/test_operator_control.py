@@ -230,3 +230,10 @@ def test_a_configured_ready_pose_is_the_one_the_run_goes_to(robot_at_home, tmp_p
     assert code == 0, err
     [ready] = [e for e in events(tmp_path / "run") if e["type"] == "ready_pose"]
     assert np.allclose(ready["to_deg"], degrees, atol=0.01)
+
+
+def test_with_a_human_partner_the_ready_move_waits_for_the_robots_turn(robot_at_home, tmp_path):
+    code, out, err = run_on(robot_at_home, tmp_path, "--human", "camera")
+    assert code == 0, err
+    kinds = [e["type"] for e in events(tmp_path)]
+    assert "ready_pose" in kinds and kinds.index("turn_wait") < kinds.index("ready_pose")
