@@ -174,3 +174,72 @@ def test_own_rope_is_the_rope_nearer_the_base_than_the_box_less_the_margin():
     far = rope_line(10, radius=0.95)
     far[:, 2] = -2.0  # only the horizontal distance counts, not the height
     assert own_rope_seen(far, box)
+
+
+def disc_with_top_at_4_px(side, rows=(58, 60), cols=(98, 100)):
+    """A 2 x 2 disc reading 1 cm deep, and box top only in one line of pixels exactly 4 px to one side of
+    it (10 pixels), the rest of the box too high to count: that line alone corrects the disc's height."""
+    frame, labels = scene(disc=False)
+    labels[labels == OBJECT] = 0
+    frame.depth_m[:] = CAMERA[2]
+    r0, c0 = rows[0], cols[0]
+    line = {"right": (slice(r0 - 4, r0 + 6), c0 + 5), "left": (slice(r0 - 4, r0 + 6), c0 - 4),
+            "below": (r0 + 5, slice(c0 - 4, c0 + 6)), "above": (r0 - 4, slice(c0 - 4, c0 + 6))}[side]
+    labels[line] = OBJECT
+    frame.depth_m[line] = CAMERA[2] - TOP
+    labels[r0:r0 + 2, c0:c0 + 2] = INDICATOR
+    frame.depth_m[r0:r0 + 2, c0:c0 + 2] = CAMERA[2] - DISC + 0.01
+    return frame, labels, ray_at_height(c0 + 0.5, r0 + 0.5, DISC)
+
+
+@pytest.mark.parametrize("side", ["right", "left", "below", "above"])
+def test_box_top_exactly_4_px_from_the_disc_counts_on_every_side(side):
+    frame, labels, expected = disc_with_top_at_4_px(side)
+    position, used = box_position(frame, labels, CALIBRATION)
+    assert used == 4
+    np.testing.assert_allclose(position, expected, atol=1e-6)
+
+
+@pytest.mark.parametrize("side", ["above", "left", "below", "right"])
+def test_box_top_around_a_disc_at_the_image_edge_counts(side):
+    # The disc's first row (column) is row 4 (column 4): the box top 4 px above (left of) it is the
+    # image's edge, and the window around the disc starts there.
+    frame, labels, expected = disc_with_top_at_4_px(side, rows=(4, 6), cols=(4, 6))
+    position, _ = box_position(frame, labels, CALIBRATION)
+    np.testing.assert_allclose(position, expected, atol=1e-6)
+
+
+def test_box_top_further_than_4_px_sideways_is_left_out():
+    # 96 box-top pixels 5 to 8 px either side of a disc 1 cm deep read 6 mm high (within the top face's
+    # window, so only their distance leaves them out), against 44 true ones at 4 px and the disc's 16.
+    frame, labels = scene(disc_bias=0.01)
+    inner = np.zeros(labels.shape, dtype=bool)
+    inner[55:65, 95:105] = True  # within 3 px of the disc
+    labels[inner & (labels == OBJECT)] = 0
+    frame.depth_m[inner & (labels == 0)] = CAMERA[2]
+    far = np.zeros(labels.shape, dtype=bool)
+    far[54:66, 90:110] = True
+    far[:, 94:106] = False
+    frame.depth_m[far] = CAMERA[2] - TOP - 0.006
+    position, _ = box_position(frame, labels, CALIBRATION)
+    np.testing.assert_allclose(position, ray_at_height(99.5, 59.5, DISC), atol=1e-6)
+
+
+def level_camera(tilt_up=0.0):
+    """A camera 0.5 m up looking along base +x, tilted up by `tilt_up`, and intrinsics whose centre row
+    is the disc's centroid row, so the disc's ray is level when the camera is."""
+    c, s = np.cos(tilt_up), np.sin(tilt_up)
+    forward, down = np.array([c, 0.0, s]), np.array([s, 0.0, -c])
+    T = np.eye(4)
+    T[:3, :3] = np.column_stack([np.cross(down, forward), down, forward])  # x right, y down, z forward
+    T[:3, 3] = [0.0, 0.0, 0.5]
+    return AgentCalibration(T, np.eye(4)), Intrinsics(K.width, K.height, K.fx, K.fy, K.cx, 59.5)
+
+
+@pytest.mark.parametrize("tilt_up", [0.0, 0.5], ids=["level", "tilted-up"])
+def test_a_disc_whose_ray_is_level_or_rises_is_not_used(tilt_up):
+    frame, labels = scene()
+    calibration, intrinsics = level_camera(tilt_up)
+    frame = Frame(frame.rgb, frame.depth_m, intrinsics, 0.0)
+    position, used = box_position(frame, labels, calibration)
+    assert used == 400 - 16 and np.all(np.isfinite(position))
