@@ -277,7 +277,11 @@ def execute_run(params: dict, out: Path, session_folder: Path | None, survey: bo
     finally:
         # the .rrd finished however the run ended; a write that failed is said once the run has ended well
         incomplete = live.close() if live is not None else None
-    _print_summary(summary, f"{what['name']} ({protocol})")
+    if operator is not None and operator.plan_only:  # nothing moved: no score to give
+        console.print(f"plan only: {len(summary['episodes'])} episode(s) looked at and decided, nothing moved; the "
+                      f"plans are in {out / 'plans'}", highlight=False, soft_wrap=True)
+    else:
+        _print_summary(summary, f"{what['name']} ({protocol})")
     if incomplete:
         console.print(incomplete, highlight=False, soft_wrap=True)
     saved = f"; the view in {live.recording.rrd}" if live is not None and live.recording.rrd is not None \

@@ -18,7 +18,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from app.control.episode import run_episode
 from app.control.episode_observer import EpisodeObserver
-from app.control.operator import OperatorControl, StepDisplay
+from app.control.operator import PLAN_ONLY, OperatorControl, StepDisplay
 from app.core.episode_result import EpisodeResult, StepRecord
 from app.core.errors import UserError
 from app.recording.event_log import EventLog, Unreadable, WriteFailed, read_json_file, write_json
@@ -205,8 +205,12 @@ def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds:
                 pngs.submit(partial(plot_episode, result, reach, settings.stop_distance, settings.success_distance),
                             out / f"episode_{seed:04d}.png")
                 verdict = "[green]success[/]" if result.success else "[red]failure[/]"
-                console.print(f"episode {seed}: {verdict} after {result.steps} steps ({result.reason}), "
-                              f"final offset {result.final_offset:.3f} m")
+                if result.reason == PLAN_ONLY:
+                    console.print(f"episode {seed}: planned, nothing moved; the box is {result.final_offset:.3f} m "
+                                  "from the target")
+                else:
+                    console.print(f"episode {seed}: {verdict} after {result.steps} steps ({result.reason}), "
+                                  f"final offset {result.final_offset:.3f} m")
                 progress.update(bar, advance=1, count=f"{done + 1}/{len(seeds)}")
     except WriteFailed as exc:  # a full disk: the arms are stopped by now (the rig's `with`)
         said = (f"{out / 'summary.json'} keeps the {kept[0]} finished episode(s)" if kept[0]
