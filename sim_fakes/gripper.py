@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 from app.hardware.interfaces import Gripper
@@ -111,6 +112,9 @@ class FakeGripper(Gripper):
     def close(self) -> bool:
         if self.held is not None:
             return True
+        # The fingers where the arm put them: an instant (empty-handed) move poses the mocap bodies
+        # without a physics step.
+        mujoco.mj_kinematics(self.world.model, self.world.data)
         grip = rope_between_fingers(self.world, self.agent, self.arm.gripper_opening)
         if grip is not None and self.miss_rate > 0.0 and self.rng.random() < self.miss_rate:
             grip = None  # the rope slips out as the fingers close
