@@ -11,6 +11,11 @@ runs/mutation/mutation.log, the report of survivors by module to runs/mutation/r
 rewritten after each module.
 
     python scripts/mutation.py [--only termination,metrics] [--fresh] [--out runs/mutation]
+    python scripts/mutation.py --recheck [--only subgoals]
+
+--recheck runs only the last report's survivors again, each against the current tests (minutes, not
+hours): which of them new tests kill, written to runs/mutation/recheck.md. It changes no session and no
+score in the report; `make mutation` after it gives the module's full figure.
 """
 
 from __future__ import annotations
@@ -376,12 +381,93 @@ def write_report(out: Path, described: str, modules: list[dict]) -> None:
     (out / "report.md").write_text("\n".join(lines))
 
 
+def apply_diff(source: str, diff: str) -> str:
+    """`source` with a mutant's unified diff (one file, as cosmic-ray records it) applied."""
+    hunks, current = [], None
+    for line in (diff or "").splitlines():
+        if line.startswith("@@"):
+            current = (int(line.split()[1].split(",")[0][1:]), [], [])  # first line, old lines, new lines
+            hunks.append(current)
+        elif current is not None and line[:1] in (" ", "-", "+") and not line.startswith(("---", "+++")):
+            if line[:1] in (" ", "-"):
+                current[1].append(line[1:])
+            if line[:1] in (" ", "+"):
+                current[2].append(line[1:])
+    lines = source.split("\n")
+    for first, old, new in reversed(hunks):
+        if lines[first - 1:first - 1 + len(old)] != old:
+            raise ValueError("the mutant's diff does not match the module as it is now")
+        lines[first - 1:first - 1 + len(old)] = new
+    return "\n".join(lines)
+
+
+def recheck(specs: list[dict], settings: dict, out: Path, log: Log) -> int:
+    """Each chosen module's survivors in the last report, run again against the current tests."""
+    report = out / "report.json"
+    if not report.exists():
+        raise SystemExit(f"no {report}: run `make mutation` first")
+    last = {m["name"]: m for m in json.loads(report.read_text())["modules"]}
+    tree = out / "recheck-tree"
+    described = snapshot(tree)
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    env.setdefault("MUJOCO_GL", "egl")
+    lines = ["# Mutation testing: the last survivors against the current tests", "",
+             f"Tree: {described}; written {datetime.now(UTC).isoformat(timespec='seconds')}. Each survivor of "
+             "the last full run (runs/mutation/report.md) applied alone and run against the module's tests "
+             "as they are now. Not a score: `make mutation` gives that.", ""]
+    for spec in specs:
+        module = last.get(spec["name"])
+        if not module or not module.get("survivors"):
+            continue
+        path = tree / spec["path"]
+        original = path.read_text()
+        tests = [t for t in spec["tests"] if (tree / t.split("::")[0]).exists()]
+        command = [sys.executable, "-m", "pytest", *settings["pytest_args"], *tests]
+        equivalent = spec.get("equivalent", [])
+        state = out / "modules" / spec["name"] / "state.json"
+        baseline = json.loads(state.read_text()).get("baseline_s", 0.0) if state.exists() else 0.0
+        timeout = max(settings["timeout_min_s"], settings["timeout_factor"] * baseline)
+        killed, alive, listed, stale = [], [], [], []
+        try:
+            for s in module["survivors"]:
+                if any(e.get("operator") == s["operator"] and e.get("line", "").strip() == s["line"]
+                       and e.get("mutated", "").strip() == s["mutated"] for e in equivalent):
+                    listed.append(s)
+                    continue
+                try:
+                    path.write_text(apply_diff(original, s["diff"]))
+                except ValueError:
+                    stale.append(s)
+                    continue
+                try:
+                    run = subprocess.run(command, cwd=tree, env=env, capture_output=True, text=True, timeout=timeout)
+                    (alive if run.returncode == 0 else killed).append(s)
+                except subprocess.TimeoutExpired:
+                    killed.append(s)
+        finally:
+            path.write_text(original)
+        log(f"{spec['name']}: {len(module['survivors'])} survivors of the last run: {len(killed)} killed now, "
+            f"{len(listed)} listed equivalent, {len(alive)} still alive, {len(stale)} no longer apply")
+        lines += [f"## {spec['name']} ({spec['path']})", "",
+                  f"{len(module['survivors'])} survivors of the last run: {len(killed)} killed by the current "
+                  f"tests, {len(listed)} listed equivalent, {len(alive)} still alive, {len(stale)} no longer "
+                  "apply (the module changed).", ""]
+        for s in alive:
+            lines += [f"- alive, line {s['line_no']}, {s['operator']}:", f"  `{s['line']}` -> `{s['mutated']}`"]
+        lines.append("")
+    (out / "recheck.md").write_text("\n".join(lines))
+    log(f"recheck written to {out / 'recheck.md'}")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", default="", help="comma-separated module names of scripts/mutation.toml")
     parser.add_argument("--fresh", action="store_true", help="discard earlier results of the chosen modules")
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "mutation")
     parser.add_argument("--config", type=Path, default=CONFIG)
+    parser.add_argument("--recheck", action="store_true",
+                        help="run only the last report's survivors again, against the current tests")
     args = parser.parse_args(argv)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # a kill ends the running mutant too (finally)
     ensure_tool()
@@ -397,6 +483,8 @@ def main(argv=None) -> int:
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     log = Log(out / "mutation.log")
+    if args.recheck:
+        return recheck(specs, config["settings"], out, log)
     tree = out / "tree"
     described = snapshot(tree)
     log(f"tree {described} copied to {tree}; modules: {', '.join(s['name'] for s in specs)}")
