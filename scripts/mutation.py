@@ -412,9 +412,9 @@ def recheck(specs: list[dict], settings: dict, out: Path, log: Log) -> int:
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
     env.setdefault("MUJOCO_GL", "egl")
     lines = ["# Mutation testing: the last survivors against the current tests", "",
-             f"Tree: {described}; written {datetime.now(UTC).isoformat(timespec='seconds')}. Each survivor of "
-             "the last full run (runs/mutation/report.md) applied alone and run against the module's tests "
-             "as they are now. Not a score: `make mutation` gives that.", ""]
+             (f"Tree: {described}; written {datetime.now(UTC).isoformat(timespec='seconds')}. Each survivor of "
+              "the last full run (runs/mutation/report.md) applied alone and run against the module's tests "
+              "as they are now. Not a score: `make mutation` gives that."), ""]
     for spec in specs:
         module = last.get(spec["name"])
         if not module or not module.get("survivors"):
@@ -440,7 +440,8 @@ def recheck(specs: list[dict], settings: dict, out: Path, log: Log) -> int:
                     stale.append(s)
                     continue
                 try:
-                    run = subprocess.run(command, cwd=tree, env=env, capture_output=True, text=True, timeout=timeout)
+                    run = subprocess.run(command, check=False, cwd=tree, env=env, capture_output=True, text=True,
+                                         timeout=timeout)
                     (alive if run.returncode == 0 else killed).append(s)
                 except subprocess.TimeoutExpired:
                     killed.append(s)
@@ -449,9 +450,9 @@ def recheck(specs: list[dict], settings: dict, out: Path, log: Log) -> int:
         log(f"{spec['name']}: {len(module['survivors'])} survivors of the last run: {len(killed)} killed now, "
             f"{len(listed)} listed equivalent, {len(alive)} still alive, {len(stale)} no longer apply")
         lines += [f"## {spec['name']} ({spec['path']})", "",
-                  f"{len(module['survivors'])} survivors of the last run: {len(killed)} killed by the current "
-                  f"tests, {len(listed)} listed equivalent, {len(alive)} still alive, {len(stale)} no longer "
-                  "apply (the module changed).", ""]
+                  (f"{len(module['survivors'])} survivors of the last run: {len(killed)} killed by the current "
+                   f"tests, {len(listed)} listed equivalent, {len(alive)} still alive, {len(stale)} no longer "
+                   "apply (the module changed)."), ""]
         for s in alive:
             lines += [f"- alive, line {s['line_no']}, {s['operator']}:", f"  `{s['line']}` -> `{s['mutated']}`"]
         lines.append("")

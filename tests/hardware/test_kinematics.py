@@ -54,9 +54,9 @@ def rotation(axis, angle):
     return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
-def pose(R=np.eye(3), p=(0.0, 0.0, 0.0)):
+def pose(R=None, p=(0.0, 0.0, 0.0)):
     T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, p
+    T[:3, :3], T[:3, 3] = np.eye(3) if R is None else R, p
     return T
 
 

@@ -131,7 +131,7 @@ def test_a_disc_whose_ray_never_comes_down_to_its_height_is_not_used():
     T = T_BASE_CAM.copy()
     T[:3, :3] = np.diag([1.0, 1.0, 1.0])  # optical axis up
     T[:3, 3] = [1.0, 0.0, -1.5]
-    position, used = box_position(frame, labels, AgentCalibration(T, np.eye(4)))
+    _, used = box_position(frame, labels, AgentCalibration(T, np.eye(4)))
     assert used == 400 - 16
 
 

@@ -129,10 +129,10 @@ def test_plan_dispatches_names_built_at_run_time():
     # Names from a command line or a settings file are new string objects, not the interned literals.
     box, target = np.array([3.0, 0.0]), np.array([-2.0, 1.5])
     window = SRPMWindow(box, CONFIG)
-    lgp = plan("".join(["l", "g", "p"]), window, target, REACH)
+    lgp = plan("".join(["l", "g", "p"]), window, target, REACH)  # noqa: FLY002 - a new string object
     np.testing.assert_allclose(lgp.point, plan_lgp(window, target).point)
     assert lgp.mask.all()
-    gip = plan("".join(["g", "i", "p"]), window, target, REACH)
+    gip = plan("".join(["g", "i", "p"]), window, target, REACH)  # noqa: FLY002 - a new string object
     np.testing.assert_allclose(gip.point, plan_gip(window, target, REACH).point)
     assert not gip.mask.all()
 

@@ -5,6 +5,8 @@ each rope's polyline), as plain arrays, so the expected observation is worked ou
 tests/evaluation/test_eval.py runs the oracle on the live fake world.
 """
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -40,7 +42,7 @@ def T_world_base(yaw, origin):
 
 def at_length(polyline, s):
     """The point `s` metres along a polyline, walking its segments."""
-    for a, b in zip(polyline[:-1], polyline[1:]):
+    for a, b in itertools.pairwise(polyline):
         length = np.linalg.norm(b - a)
         if s <= length + 1e-12:
             return a + (b - a) * (s / length)
