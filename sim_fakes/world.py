@@ -37,6 +37,9 @@ ROPE_JOINT_DAMPING = 0.002  # N m s/rad: calms the light links without slowing a
 # Constraint stiffness (time constant, damping ratio): MuJoCo wants the time constant at least twice
 # the timestep; these are softer still, which keeps a taut rope between a hand and the box stable.
 EQUALITY_SOLREF = "0.05 1"
+# A hand's grasp is stiffer (MuJoCo's shortest time constant, twice the timestep): the light end
+# link of a thin rope gives a soft tie little effective mass, and a 5 N pull stretched it by 4 cm.
+GRASP_SOLREF = "0.02 1"
 CONTACT_SOLREF = "0.03 1"
 
 
@@ -232,7 +235,7 @@ def build_mjcf(scenario: Scenario, with_human: bool = False, appearance: Appeara
             for k in range(len(ropes[r].points) - 1):
                 equalities.append(
                     f'<connect name="grasp{i}_{r}_{k}" body1="hand{i}" body2="rope{r}_{k}" '
-                    f'anchor="0 0 0" active="false"/>'
+                    f'anchor="0 0 0" active="false" solref="{GRASP_SOLREF}"/>'
                 )
     if with_human:
         body, grasps = _human_xml(len(ropes), [len(r.points) - 1 for r in ropes])
