@@ -22,23 +22,30 @@ BOX_ROWS, BOX_COLS = slice(50, 70), slice(90, 110)
 DISC_ROWS, DISC_COLS = slice(58, 62), slice(98, 102)
 
 
-def ray_at_height(u, v, height):
+def ray_at_height(u, v, height, camera_z=CAMERA[2]):
     """Where the ray through pixel (u, v) is `height` above the floor, in the base frame."""
-    depth = CAMERA[2] - height
+    depth = camera_z - height
     return np.array([CAMERA[0] + (u - K.cx) / K.fx * depth, -(v - K.cy) / K.fy * depth, height])
 
 
-def scene(disc=True, disc_bias=0.0, box_depth=True):
+def camera_at(camera_z, floor_z=0.0):
+    """The downward camera `camera_z` above the floor, which lies at base z = floor_z."""
+    T = T_BASE_CAM.copy()
+    T[2, 3] = floor_z + camera_z
+    return AgentCalibration(T, np.eye(4), np.array([0.0, 0.0, 1.0, -floor_z]))
+
+
+def scene(disc=True, disc_bias=0.0, box_depth=True, camera_z=CAMERA[2]):
     """(frame, labels): floor everywhere, the box's top face, the disc on it (its depth `disc_bias`
     too deep, as stereo noise makes a small target), and a 3 px wide rope on the floor along row 60."""
-    depth = np.full((K.height, K.width), CAMERA[2], dtype=np.float32)
+    depth = np.full((K.height, K.width), camera_z, dtype=np.float32)
     rgb = np.full((K.height, K.width, 3), 110, dtype=np.uint8)
     labels = np.zeros((K.height, K.width), dtype=np.uint8)
-    depth[BOX_ROWS, BOX_COLS] = CAMERA[2] - TOP if box_depth else 0.0
+    depth[BOX_ROWS, BOX_COLS] = camera_z - TOP if box_depth else 0.0
     rgb[BOX_ROWS, BOX_COLS] = (20, 200, 40)
     labels[BOX_ROWS, BOX_COLS] = OBJECT
     if disc:
-        depth[DISC_ROWS, DISC_COLS] = CAMERA[2] - DISC + disc_bias
+        depth[DISC_ROWS, DISC_COLS] = camera_z - DISC + disc_bias
         rgb[DISC_ROWS, DISC_COLS] = (200, 20, 200)
         labels[DISC_ROWS, DISC_COLS] = INDICATOR
     rgb[59:62, 20:88] = (240, 90, 10)
@@ -243,3 +250,73 @@ def test_a_disc_whose_ray_is_level_or_rises_is_not_used(tilt_up):
     frame = Frame(frame.rgb, frame.depth_m, intrinsics, 0.0)
     position, used = box_position(frame, labels, calibration)
     assert used == 400 - 16 and np.all(np.isfinite(position))
+
+
+@pytest.mark.parametrize(("camera_z", "floor_z"), [(0.8, 0.0), (1.5, -0.2)], ids=["low-camera", "raised-base"])
+def test_the_box_from_a_low_camera_or_a_base_above_the_floor(camera_z, floor_z):
+    # Depths under 1 m; and a base on a 0.2 m plinth, the floor at base z = -0.2: heights are above the floor.
+    frame, labels = scene(disc_bias=0.01, camera_z=camera_z)
+    position, used = box_position(frame, labels, camera_at(camera_z, floor_z))
+    assert used == 16
+    np.testing.assert_allclose(position, ray_at_height(99.5, 59.5, DISC, camera_z) + [0, 0, floor_z], atol=1e-6)
+    frame, labels = scene(disc=False, camera_z=camera_z)
+    position, used = box_position(frame, labels, camera_at(camera_z, floor_z))
+    assert used == 400 and position[2] == pytest.approx(TOP + floor_z, abs=1e-6)
+
+
+def test_a_disc_reading_high_is_corrected_by_the_box_top_too():
+    frame, labels = scene(disc_bias=-0.01)
+    position, _ = box_position(frame, labels, CALIBRATION)
+    np.testing.assert_allclose(position, ray_at_height(99.5, 59.5, DISC), atol=1e-6)
+
+
+def test_pixels_next_to_the_disc_that_are_not_box_do_not_count():
+    # A glove over the box (unlabelled) 6 mm above its top, left of the disc, 20 pixels: more than the
+    # disc's 4 and the box top's 10 together, and within the top face's height window.
+    frame, labels, expected = disc_with_top_at_4_px("right")
+    frame.depth_m[56:66, 94:96] = CAMERA[2] - TOP - 0.006
+    position, _ = box_position(frame, labels, CALIBRATION)
+    np.testing.assert_allclose(position, expected, atol=1e-6)
+
+
+def test_without_the_disc_the_top_face_is_the_highest_30_percent():
+    # A top face tilted by stereo error: each row 1 mm higher than the one below it. The highest 30 %
+    # are its top 6 rows (50-55), whose centre is row 52.5.
+    frame, labels = scene(disc=False)
+    for k, row in enumerate(range(BOX_ROWS.stop - 1, BOX_ROWS.start - 1, -1)):
+        frame.depth_m[row, BOX_COLS] = CAMERA[2] - TOP - 0.001 * k
+    position, _ = box_position(frame, labels, CALIBRATION)
+    expected = ray_at_height(99.5, 52.5, TOP + 0.0165)
+    np.testing.assert_allclose(position[:2], expected[:2], atol=2e-3)
+    assert position[2] == pytest.approx(TOP + 0.0165, abs=1e-6)
+
+
+@pytest.mark.parametrize(("columns", "visible"), [(16, True), (14, False)])
+def test_perceive_needs_8_sampled_rope_pixels(columns, visible):
+    # A rope two rows thick: every second row and column samples `columns` / 2 of its pixels, each
+    # standing for 4: 8 samples are 32 pixels (seen), 7 are 28 (not).
+    frame, _ = scene()
+    frame.rgb[59:62, 20:88] = 110
+    frame.rgb[60:62, 40:40 + columns] = (240, 90, 10)
+    view = perceive(frame, CALIBRATION, ColourThresholds())
+    assert len(view.rope_points_base) == columns // 2
+    assert view.rope_visible == visible
+
+
+def test_own_rope_is_measured_from_the_boxs_horizontal_distance():
+    rope = np.column_stack([np.full(10, 0.1), np.linspace(0.9, 1.0, 10), np.zeros(10)])  # along y, 0.9-1 m out
+    assert not own_rope_seen(rope, np.array([0.0, 1.1, 0.1]))  # within 0.15 m of a box 1.1 m out along y
+    assert own_rope_seen(rope, np.array([0.0, 1.2, 0.1]))
+    assert not own_rope_seen(rope, np.array([0.0, 1.1, 0.9]))  # a box seen high up is no further away
+
+
+def test_agent_view_says_whether_its_own_rope_is_seen_and_is_immutable():
+    import dataclasses
+
+    from app.perception.state import AgentView
+
+    near, box = rope_line(10, radius=1.0), np.array([1.2, 0.0, 0.1])
+    assert AgentView(box, 50, near, True).own_rope_visible is True
+    assert AgentView(box, 50, rope_line(10, radius=1.1), True).own_rope_visible is False
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        AgentView(box, 50, near, True).box_pixels = 0
