@@ -17,19 +17,18 @@ import os
 import statistics
 import time
 
+import numpy as np
+from rich.console import Console
+from rich.table import Table
 
-import numpy as np  # noqa: E402
-from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
-
-from app.control.episode import observe  # noqa: E402
-from app.control.igp import execute_igp, retreat  # noqa: E402
-from app.perception.segmentation import ColourThresholds  # noqa: E402
-from app.policy.tda import TensionDriven  # noqa: E402
-from app.policy.base import IGPAction  # noqa: E402
-from app.rig.rig import RigRequest  # noqa: E402
+from app.control.episode import observe
+from app.control.igp import execute_igp, retreat
+from app.core.settings import Settings
+from app.perception.segmentation import ColourThresholds
+from app.policy.base import IGPAction
+from app.policy.tda import TensionDriven
 from app.rig.devices import open_episode
-from app.core.settings import Settings  # noqa: E402
+from app.rig.rig import RigRequest
 
 
 def main() -> None:

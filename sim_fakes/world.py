@@ -8,7 +8,7 @@ joint: a rope's twist does not matter here, and it simulated 1.6x faster with th
 The floor, the box, the rope and their friction, mass and stiffness come from the scenario's
 physics (sim_fakes/physics.py).
 
-Contacts are chosen by contype/conaffinity bits (CONTACT_BITS): a rope touches the floor, the box,
+Contacts are chosen by contype/conaffinity bits (ContactBits): a rope touches the floor, the box,
 the other ropes and the robots' bases (pedestal and camera mast), never itself (a rope lying in
 waves on the floor does not cross itself, and its own links would be most of the pairs). Arms and
 fingers are mocap bodies posed from the UR5e kinematics: they are seen, never collide (a kinematic
@@ -16,6 +16,7 @@ arm would push with infinite force, empty-handed moves may jump, and the held ro
 wrist). A grasp switches on a `connect` between the hand and the rope link between the fingers
 (sim_fakes/gripper.py decides whether the fingers enclose it).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -43,7 +44,7 @@ GRASP_SOLREF = "0.02 1"
 CONTACT_SOLREF = "0.03 1"
 
 
-class CONTACT_BITS:
+class ContactBits:
     """contype/conaffinity bits: a pair collides when one's contype meets the other's conaffinity."""
 
     FLOOR = 1
@@ -54,11 +55,11 @@ class CONTACT_BITS:
 
     @staticmethod
     def rope(i: int) -> int:
-        return CONTACT_BITS.FIRST_ROPE << i
+        return ContactBits.FIRST_ROPE << i
 
     @staticmethod
     def all_ropes(n: int) -> int:
-        return sum(CONTACT_BITS.rope(i) for i in range(n))
+        return sum(ContactBits.rope(i) for i in range(n))
 
 CAMERA_HEIGHT = 1.0  # camera on a mast at the back of the base, looking down at the floor ahead
 CAMERA_BACK = 0.12
@@ -196,9 +197,9 @@ def build_mjcf(scenario: Scenario, with_human: bool = False, appearance: Appeara
     bodies, equalities, cameras = [], [], []
     physics = scenario.physics
     rope_bodies = "".join(_rope_xml(i, layout.points, layout.attach_box, physics) for i, layout in enumerate(ropes))
-    if len(ropes) > CONTACT_BITS.MAX_ROPES:
-        raise ValueError(f"the world has contact bits for {CONTACT_BITS.MAX_ROPES} ropes, not {len(ropes)}")
-    bits = CONTACT_BITS
+    if len(ropes) > ContactBits.MAX_ROPES:
+        raise ValueError(f"the world has contact bits for {ContactBits.MAX_ROPES} ropes, not {len(ropes)}")
+    bits = ContactBits
     every_rope = bits.all_ropes(len(ropes))
     for i, agent in enumerate(scenario.agents):
         T_world_cam = agent.T_world_base() @ T_cam
@@ -241,7 +242,7 @@ def build_mjcf(scenario: Scenario, with_human: bool = False, appearance: Appeara
         body, grasps = _human_xml(len(ropes), [len(r.points) - 1 for r in ropes])
         bodies.append(body)
         equalities.extend(grasps)
-    rgba = lambda c: " ".join(str(v) for v in c)  # noqa: E731
+    rgba = lambda c: " ".join(str(v) for v in c)
     rope_classes = "".join(
         f'<default class="rope{i}"><geom type="capsule" size="{physics.rope_radius_m}" '
         f'mass="{physics.rope_mass_per_m * ROPE_LINK_LENGTH}" rgba="{rgba(look.rope_rgba)}" '

@@ -7,13 +7,13 @@ import mujoco
 import numpy as np
 import pytest
 
+from app.core.settings import Settings
+from app.hardware.motion_guard import MotionGuard
 from sim_fakes.arm import FakeArm
 from sim_fakes.gripper import HOLD_FORCE_N, FakeGripper, rope_between_fingers
 from sim_fakes.physics import NOMINAL
 from sim_fakes.scenario import AgentPlacement, Scenario
 from sim_fakes.world import ROPE_LINK_LENGTH, SimWorld
-from app.hardware.motion_guard import MotionGuard
-from app.core.settings import Settings
 from tests.conftest import tool_down
 
 BOX_SIZE = (0.12, 0.15, 0.08)  # depth (x), width (y), height
@@ -187,7 +187,7 @@ def test_fingers_on_the_rope_hold_it_and_fingers_beside_it_hold_nothing(rope_wor
 
 
 def test_a_rope_along_the_closing_axis_lies_under_the_pads_and_is_not_held(rope_world):
-    world, arm, gripper, settings = rope_world()
+    world, arm, _, settings = rope_world()
     rope = world.rope_points(0)
     p = _base_point(world, 0.5 * (rope[-3] + rope[-2]))
     arm.move_linear(tool_down(p[0], p[1], 0.1), 0.25)
