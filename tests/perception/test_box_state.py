@@ -320,3 +320,17 @@ def test_agent_view_says_whether_its_own_rope_is_seen_and_is_immutable():
     assert AgentView(box, 50, rope_line(10, radius=1.1), True).own_rope_visible is False
     with pytest.raises(dataclasses.FrozenInstanceError):
         AgentView(box, 50, near, True).box_pixels = 0
+
+
+@pytest.mark.parametrize("edge", ["top", "left"])
+def test_box_top_around_a_disc_two_pixels_from_the_image_edge_counts(edge):
+    # The window around the disc is cut off by the image's edge: its first rows (columns) are rows
+    # (columns) 0 and 1, where the only box top is.
+    frame, labels, expected = disc_with_top_at_4_px("right", rows=(2, 4), cols=(2, 4))
+    labels[labels == OBJECT] = 0
+    frame.depth_m[labels == 0] = CAMERA[2]
+    strip = (slice(0, 2), slice(0, 8)) if edge == "top" else (slice(0, 8), slice(0, 2))
+    labels[strip] = OBJECT
+    frame.depth_m[strip] = CAMERA[2] - TOP
+    position, _ = box_position(frame, labels, CALIBRATION)
+    np.testing.assert_allclose(position, expected, atol=1e-6)
