@@ -300,7 +300,7 @@ def calibration_record(params: dict, request) -> dict:
     """What the rig's perception is calibrated with, hashed: on the lab's cameras, every agent's
     calibration file as the rig loads it (SHA-256 of its bytes); under a simulated camera, the
     simulator's calibration values, labelled as such."""
-    from app.core.provenance import file_sha256
+    from app.core.files import file_sha256
 
     if params["fake"] or request.camera == "fake":
         from app.rig.devices import simulated

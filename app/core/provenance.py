@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import copy
 import functools
-import hashlib
 import platform
 import subprocess
 from importlib import metadata
@@ -102,12 +101,3 @@ def build_version() -> str:
     if record["git_commit"]:
         version += f"+g{record['git_commit'][:12]}" + (".dirty" if record["git_dirty"] else "")
     return version
-
-
-def file_sha256(path: Path) -> str:
-    """The SHA-256 of a file's bytes, read in pieces."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for piece in iter(lambda: f.read(1 << 20), b""):
-            digest.update(piece)
-    return digest.hexdigest()
