@@ -77,7 +77,7 @@ def learned_run(tmp_path_factory):
 
 def test_the_rrd_holds_every_steps_chosen_pull_once(learned_run):
     folder, rrd, result = learned_run
-    assert rrd.read_bytes()[:4] == b"RRF2" and f"the view in {rrd}" in result.stdout
+    assert rrd.read_bytes()[:4] == b"RRF2" and f"the view in {rrd}" in " ".join(result.stdout.split())  # rich wraps long lines
     steps = Counter((e["episode_seed"], e["step"]) for e in events(folder) if e["type"] == "step")
     assert steps and {seed for seed, _ in steps} == {3, 4}
     chosen = by_step(rows(rrd)["/world/chosen_pull"], "LineStrips3D:strips")

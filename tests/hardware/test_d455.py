@@ -260,7 +260,7 @@ def test_absent_serial_lists_the_serials_present():
 
 def test_cameras_command_without_a_camera():
     result = subprocess.run(
-        [sys.executable, "-c", "from app.cli.hw_cameras import cameras; cameras()"],
+        [sys.executable, "-c", "from app.cli.main import main; main()", "hw", "cameras"],
         capture_output=True,
         text=True,
         timeout=60,
