@@ -13,6 +13,13 @@ from app.core.errors import UserError
 console = Console()
 err_console = Console(stderr=True, soft_wrap=True)  # an error stays one line, however long
 T = TypeVar("T")
+# Where a command writes when --out is not given: one folder per command under ./runs (ignored by git).
+DEFAULT_OUTPUT_ROOT = Path("runs")
+
+
+def default_out(name: str) -> Path:
+    """The folder a command writes to without --out."""
+    return DEFAULT_OUTPUT_ROOT / name
 
 
 def what_it_holds(folder: Path) -> str | None:

@@ -12,6 +12,7 @@ from app.core.errors import UserError
 from app.core.settings import PROTOCOLS
 from app.policy.additions import ADDITIONS
 from app.policy.registry import method_names
+from app.cli.common import default_out
 
 
 def eval_command(
@@ -23,7 +24,7 @@ def eval_command(
     episodes: int = typer.Option(50, "--episodes", min=1, help="Episodes per method (the same ones for each)."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of episode 0; episode i uses seed+i."),
     workers: int = typer.Option(2, "--workers", min=1, max=64, help="Episodes run at once, one process each."),
-    out: Path = typer.Option(Path("runs/eval"), "--out", help="Folder for eval.json, eval.md, plots, episodes/."),
+    out: Path = typer.Option(default_out("eval"), "--out", help="Folder for eval.json, eval.md, plots, episodes/."),
     models: Optional[Path] = typer.Option(None, "--models", help="Checkpoints of the learned methods [default: the shipped cpu-preset models]."),
     sample_variance: float = typer.Option(0.5, "--sample-variance", min=0.0,
                                           help="Variance (m^2, per axis) of DeRi-IGP's pull samples; the paper's is 0.5."),

@@ -12,6 +12,7 @@ from app.perception.maps import MapConfig, make_maps
 from app.perception.segmentation import ColourThresholds, segment
 from app.perception.state import perceive
 from app.core.settings import Settings
+from app.cli.common import default_out
 
 
 def maps(
@@ -20,7 +21,7 @@ def maps(
     agents: int = typer.Option(2, "--agents", min=1, max=6),
     size: int = typer.Option(64, "--size", min=16, max=512, help="Map side w."),
     window: float = typer.Option(2.0, "--window", min=0.2, help="Side of the S-RPM window (m)."),
-    out: Path = typer.Option(Path("runs/maps"), "--out"),
+    out: Path = typer.Option(default_out("maps"), "--out"),
 ) -> None:
     """Write d, s, r, v and p of every agent to maps.png (and the arrays to maps.npz)."""
     if not fake:

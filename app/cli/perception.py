@@ -32,7 +32,7 @@ from app.perception.segmentation import (
 from app.perception.state import box_position
 from app.core.settings import Settings
 
-from app.cli.common import console
+from app.cli.common import console, default_out
 
 LABELS = {"rope": ROPE, "object": OBJECT, "indicator": INDICATOR}
 GOALS = {"iou_rope": 0.90, "iou_object": 0.95, "iou_indicator": 0.85}
@@ -63,7 +63,7 @@ def perception_eval(
     fake: bool = typer.Option(False, "--fake", help="Render the scenes in the MuJoCo stand-in world."),
     scenes: int = typer.Option(50, "--scenes", min=1, help="Number of random scenes."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of the first scene; scene i uses seed+i."),
-    out: Path = typer.Option(Path("runs/perception"), "--out", help="Folder for perception.json and the PNGs."),
+    out: Path = typer.Option(default_out("perception"), "--out", help="Folder for perception.json and the PNGs."),
 ) -> None:
     """Segmentation IoU and box position error on random scenes against the renderer's ground truth."""
     if not fake:

@@ -10,7 +10,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from app.cli.common import console, prepare_out
+from app.cli.common import console, default_out, prepare_out
 from app.core.errors import UserError
 from app.core.settings import PROTOCOLS
 from app.policy.additions import ADDITIONS
@@ -58,7 +58,7 @@ def run(
     policy: str = typer.Option("deri-igp-gip", "--policy",
                                help=f"Which method decides the actions: {', '.join(method_names(hardware=True))}; "
                                     f"with --fake also {', '.join(method_names(fake_only=True))}."),
-    out: Path = typer.Option(Path("runs/latest"), "--out", help="Folder for summary.json, events.jsonl, PNGs."),
+    out: Path = typer.Option(default_out("latest"), "--out", help="Folder for summary.json, events.jsonl, PNGs."),
     human: HumanPartner = typer.Option(HumanPartner.none, "--human",
                                        help="A human partner with priority: sim is the simulated one (--fake); "
                                             "on UR5e arms seen by the glove in the cameras, a key pressed in "

@@ -10,6 +10,7 @@ import typer
 from app.cli.cluster_option import cluster_option, cluster_or_none
 from app.core.settings import PROTOCOLS
 from app.policy.registry import method_names
+from app.cli.common import default_out
 
 
 def sweep_command(
@@ -20,7 +21,7 @@ def sweep_command(
     episodes: int = typer.Option(100, "--episodes", min=1, help="Episodes per method and cell (the same ones in each)."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of episode 0; episode i uses seed+i in every cell."),
     workers: int = typer.Option(2, "--workers", min=1, max=64, help="Episodes run at once, one process each."),
-    out: Path = typer.Option(Path("runs/sweep"), "--out",
+    out: Path = typer.Option(default_out("sweep"), "--out",
                              help="Folder for sweep.json, sweep.md, sweep.png and cells/<shift>/."),
     models: Optional[Path] = typer.Option(None, "--models", help="Checkpoints of the learned methods [default: the "
                                           "shipped cpu-preset models]."),

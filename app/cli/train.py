@@ -14,7 +14,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from app.cli.common import console
+from app.cli.common import console, default_out
 
 
 class NetChoice(str, Enum):
@@ -28,7 +28,7 @@ def train(
     net: NetChoice = typer.Argument(..., help="Which network to train: gpn, ppn, dpn or all (in that order)."),
     data: Path = typer.Option(..., "--data", help="Dataset folder written by `deri datagen`."),
     preset: str = typer.Option("cpu", "--preset", help="Network size: cpu (trains on this machine) or paper."),
-    out: Path = typer.Option(Path("runs/models"), "--out", help="Folder for <net>.pt and .onnx, report.json, curves.png."),
+    out: Path = typer.Option(default_out("models"), "--out", help="Folder for <net>.pt and .onnx, report.json, curves.png."),
     epochs: int | None = typer.Option(None, "--epochs", min=1, help="Most epochs (default: the preset's)."),
     batch_size: int | None = typer.Option(None, "--batch-size", min=1, help="Batch size per process."),
     lr: float | None = typer.Option(None, "--lr", min=0.0, help="AdamW learning rate (default: the preset's)."),
@@ -60,7 +60,7 @@ def train(
 
 
 def export_onnx(
-    models: Path = typer.Option(Path("runs/models"), "--models", help="Folder with gpn.pt, ppn.pt and dpn.pt."),
+    models: Path = typer.Option(default_out("models"), "--models", help="Folder with gpn.pt, ppn.pt and dpn.pt."),
 ) -> None:
     """Write gpn.onnx, ppn.onnx and dpn.onnx beside the checkpoints, as `deri train` does at its end, where
     they are missing, damaged or of other weights: the learned policy runs them in onnxruntime on the
