@@ -101,7 +101,6 @@ def run_episode(
     seed: int,
     log: EventLog,
     thresholds: ColourThresholds | None = None,
-    on_step: Callable[[StepRecord], None] | None = None,
     turns: TurnTaking | None = None,
     frames: Callable[[int], FrameSink] | None = None,
     box_may_be_unseen: bool = False,
@@ -207,8 +206,6 @@ def run_episode(
         log.write({"type": "step", "episode_seed": seed, "actor": f"robot {record.agent}", **record.__dict__,
                    "target": target.tolist(), "observation": _summary(obs),
                    **({"decision": decision} if (decision := policy.explain()) is not None else {})})
-        if on_step is not None:
-            on_step(record)
         watcher.stepped(record)
         watcher.observed(obs, result.steps, rig.clock.now())
         if obs.box_world is None:

@@ -17,7 +17,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from app.control.episode import run_episode
-from app.control.episode_observer import EpisodeObserver
+from app.control.episode_observer import EpisodeObserver, Observers
 from app.control.operator import PLAN_ONLY, OperatorControl, StepDisplay
 from app.core.episode_result import EpisodeResult, StepRecord
 from app.core.errors import UserError
@@ -92,6 +92,23 @@ def describe_step(seed: int, rec: StepRecord) -> str:
     path = " -> ".join(f"({p[0]:+.2f}, {p[1]:+.2f})" for p in rec.pull_world)
     return (f"  episode {seed} step {rec.step}: agent {rec.agent} grasp ({rec.grasp_world[0]:+.2f}, "
             f"{rec.grasp_world[1]:+.2f}) -> pull {path}, {outcome}; box to target {rec.distance:.3f} m")
+
+
+class StepLines(EpisodeObserver):
+    """A line per step on the console and, with `decisions_in`, the learned decision's PNG there."""
+
+    def __init__(self, console: Console, policy: Policy, pngs: PngWriter, decisions_in: Path | None):
+        self.console, self.policy, self.pngs, self.decisions_in = console, policy, pngs, decisions_in
+        self.seed = 0
+
+    def episode_begins(self, seed: int, rig: Rig) -> None:
+        self.seed = seed
+
+    def stepped(self, record: StepRecord) -> None:
+        self.console.print(describe_step(self.seed, record))
+        if self.decisions_in is not None and (draw := self.policy.decision_plot()) is not None:
+            name = f"episode_{self.seed:04d}_step_{record.step:02d}.png"
+            self.pngs.submit(draw, self.decisions_in / "decisions" / name)
 
 
 class ProgressDisplay(StepDisplay):
@@ -181,11 +198,9 @@ def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds:
             if operator is not None:
                 operator.display = ProgressDisplay(progress, console)
 
-            def show_step(seed: int, rec: StepRecord) -> None:
-                console.print(describe_step(seed, rec))
-                # a study session's folder holds only what its README lists
-                if session is None and (draw := policy.decision_plot()) is not None:
-                    pngs.submit(draw, out / "decisions" / f"episode_{seed:04d}_step_{rec.step:02d}.png")
+            # a study session's folder holds only what its README lists: no decision PNGs there
+            steps = StepLines(console, policy, pngs, out if session is None else None)
+            watchers = Observers(steps, observer) if observer is not None else steps
             for done, seed in enumerate(seeds):
                 if done and operator is not None:
                     operator.between_episodes(done, len(seeds))  # before the next episode's rig opens
@@ -195,11 +210,10 @@ def run_episodes(request: RigRequest, settings: Settings, policy: Policy, seeds:
                     turns = None if operator is not None and operator.plan_only else \
                         turn_taking_for(rig, request, human_timeout)
                     result = run_episode(rig, policy, settings, seed, log,
-                                         on_step=lambda rec, seed=seed: show_step(seed, rec),
                                          turns=turns,
                                          frames=(lambda step, seed=seed: session.frame_sink(seed, step))
                                          if session is not None else None,
-                                         observer=observer, operator=operator)
+                                         observer=watchers, operator=operator)
                 results.append(result)
                 summary = write_summary()  # before the episode is announced: what is said is on disk
                 pngs.submit(partial(plot_episode, result, reach, settings.stop_distance, settings.success_distance),
