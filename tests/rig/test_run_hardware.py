@@ -171,13 +171,16 @@ def test_a_signal_mid_pull_stops_the_arm_and_its_script_and_keeps_the_log(robot,
     proc.send_signal(sig)
     while robot.state()["moving"] and time.monotonic() - sent < 10:
         time.sleep(0.005)
-    at_rest_after = time.monotonic() - sent
     code, out, err = finish(proc)
-    assert at_rest_after < 0.5
+    # The emulator's own record times the stop (CLOCK_MONOTONIC, shared with this process), so the
+    # polling above adds nothing to it; the client's stop, not the script's watchdog, must end it.
+    state = robot.state()
+    last = state["motions"][-1]
+    assert last["stop_commanded"] is not None and not state["watchdog_trips"]
+    assert last["end"] - sent < 0.5
     assert code == 128 + sig
     [line] = error_lines(err)
     assert f"interrupted by {signal.Signals(sig).name}" in line and "arms stopped" in line
-    state = robot.state()
     assert not state["moving"] and state["commands"][-1] == 255  # stopped, and the control script stopped
     assert (tmp_path / "events.jsonl").read_text().startswith(logged)  # what was logged is kept
 
