@@ -18,6 +18,7 @@ from app.cli.eval import eval_command
 from app.cli.hw import hw_app, sim_controller  # ur_rtde loads only inside the commands
 from app.cli.maps import maps
 from app.cli.perception import perception_eval
+from app.cli.report import report_command
 from app.cli.run import run
 from app.cli.session import session_app
 from app.cli.sweep import sweep_command
@@ -39,6 +40,7 @@ app.command("sim-controller")(sim_controller)
 app.add_typer(session_app, name="session")
 app.command("eval")(eval_command)
 app.command("sweep")(sweep_command)
+app.command("report")(report_command)
 app.command("maps")(maps)
 app.command("perception-eval")(perception_eval)
 app.command("train")(train)
