@@ -29,3 +29,36 @@ def test_a_lone_peak_is_its_own_cell():
     rc, peak = peak_positions(maps)
     np.testing.assert_allclose(rc, [[50.0, 3.0]], atol=1e-12)
     assert peak[0] == 0.6
+
+
+def test_at_the_maps_edge_the_cells_beyond_repeat_the_edge_cells():
+    # The 3 x 3 cells' rows and columns are clipped into the map, so a peak on an edge counts that
+    # edge's cells twice (once for themselves, once for the row or column beyond).
+    maps = np.zeros((2, W, W))
+    # Map 0: the corner (0, 0): 1.0, 0.5 below, 0.25 right. Rows [0, 0, 1], columns [0, 0, 1]: the
+    # patch is [[1, 1, .25], [1, 1, .25], [.5, .5, 0]], weights 5.5; rows 1 / 5.5, columns 0.5 / 5.5.
+    maps[0, 0, 0], maps[0, 1, 0], maps[0, 0, 1] = 1.0, 0.5, 0.25
+    # Map 1: the far corner (63, 63): 1.0, 0.5 above, 0.25 left. Rows and columns [62, 63, 63]: the
+    # patch is [[0, .5, .5], [.25, 1, 1], [.25, 1, 1]], weights 5.5 again; rows (62 + 63 * 4.5) / 5.5,
+    # columns (62 * 0.5 + 63 * 5) / 5.5.
+    maps[1, W - 1, W - 1], maps[1, W - 2, W - 1], maps[1, W - 1, W - 2] = 1.0, 0.5, 0.25
+    rc, peak = peak_positions(maps)
+    np.testing.assert_allclose(rc, [[1 / 5.5, 0.5 / 5.5], [345.5 / 5.5, 346 / 5.5]], atol=1e-12)
+    np.testing.assert_allclose(peak, [1.0, 1.0])
+
+
+def test_cells_two_away_from_the_peak_are_no_part_of_it():
+    maps = np.zeros((1, W, W))
+    maps[0, 20, 20], maps[0, 21, 21] = 1.0, 0.5  # the peak and one neighbour: (20 + 10.5) / 1.5 each way
+    maps[0, 18, 20], maps[0, 22, 20] = 0.6, 0.4  # two rows above and below: outside the 3 x 3 cells
+    maps[0, 20, 18], maps[0, 20, 22] = 0.3, 0.7  # two columns left and right
+    rc, _ = peak_positions(maps)
+    np.testing.assert_allclose(rc, [[30.5 / 1.5, 30.5 / 1.5]], atol=1e-12)
+
+
+def test_an_empty_map_reads_its_first_cell_without_dividing_by_zero():
+    # DPN's maps are sigmoids, never negative: an empty patch is an all-zero map, read at its first cell
+    with np.errstate(all="raise"):
+        rc, peak = peak_positions(np.zeros((2, W, W)))
+    np.testing.assert_array_equal(rc, [[0.0, 0.0], [0.0, 0.0]])
+    np.testing.assert_array_equal(peak, [0.0, 0.0])
