@@ -20,7 +20,9 @@ def eval_command(
     task: str = typer.Option("goal-reaching", "--task",
                              help="goal-reaching, fixed-position or distant-acquisition."),
     methods: str = typer.Option("tda,g-tda,tda-oracle,g-tda-oracle", "--methods",
-                                help=f"Comma-separated: {', '.join(method_names())}."),
+                                help=f"Comma-separated: {', '.join(method_names())}; one of ours may take its "
+                                     "own switches, NAME/-ADDITION/+ADDITION (e.g. deri-igp-gip/-rope-guard), "
+                                     "and be listed again with others."),
     episodes: int = typer.Option(50, "--episodes", min=1, help="Episodes per method (the same ones for each)."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of episode 0; episode i uses seed+i."),
     workers: int = typer.Option(2, "--workers", min=1, max=64, help="Episodes run at once, one process each."),
@@ -30,11 +32,14 @@ def eval_command(
                                           help="Variance (m^2, per axis) of DeRi-IGP's pull samples; the paper's is 0.5."),
     episode_plots: bool = typer.Option(True, "--episode-plots/--no-episode-plots",
                                        help="A top-down PNG per episode under episodes/<method>/."),
-    with_: Optional[str] = typer.Option(None, "--with", help=f"Our additions to switch on in every method "
-                                        f"listed (ours only): {', '.join(ADDITIONS)}."),
+    with_: Optional[str] = typer.Option(None, "--with", help=f"Our additions to switch on in every entry "
+                                        f"that takes switches (an entry's own switch wins): {', '.join(ADDITIONS)}."),
     without: Optional[str] = typer.Option(None, "--without",
-                                          help="Our additions to switch off in every method listed, e.g. settle "
-                                               "(a leave-one-out ablation)."),
+                                          help="Our additions to switch off in every entry that takes switches, "
+                                               "e.g. settle (an entry's own switch wins)."),
+    leave_one_out: bool = typer.Option(False, "--leave-one-out",
+                                       help="After each entry of ours, one entry per addition it runs, without "
+                                            "that one (a leave-one-out ablation in one evaluation)."),
     protocol: str = typer.Option("paper", "--protocol",
                                  help=f"Episode rules for every method: {' or '.join(PROTOCOLS)} (paper: Section "
                                       "V-C, no method stops early; settle: any may end inside the success distance)."),
@@ -48,7 +53,8 @@ def eval_command(
     from app.cli.common import console, prepare_out
     from app.evaluation.evaluate import evaluate
     from app.reporting.eval_report import results_table
-    from app.policy.registry import DEFAULT_MODELS, check_protocol, parse_methods
+    from app.policy.registry import DEFAULT_MODELS, check_protocol, parse_methods, resolve_entries
+    from app.policy.registry import leave_one_out as expand  # the option of that name shadows it here
     from app.evaluation.tasks import get_task
 
     if shift is not None and not fake:
@@ -59,8 +65,9 @@ def eval_command(
     shifted, shift_label = parse_shift(shift)
     check_protocol(protocol)
     chosen = parse_methods(methods, fake=True)
-    for method in chosen:  # a switch a listed method cannot take fails before anything is written
-        method.additions_for(with_, without, protocol)
+    if leave_one_out:
+        chosen = expand(chosen, with_, without, protocol)
+    resolve_entries(chosen, with_, without, protocol)  # a bad switch or a repeated entry: before anything is written
     out = prepare_out(out)
     with cluster_or_none(cluster, workers) as on:
         summary = evaluate(task, chosen, episodes, seed, workers, out, console, models or DEFAULT_MODELS,

@@ -17,7 +17,8 @@ def sweep_command(
     task: str = typer.Option("goal-reaching", "--task",
                              help="goal-reaching, fixed-position or distant-acquisition."),
     methods: str = typer.Option("deri-igp-gip,tda-oracle", "--methods",
-                                help=f"Comma-separated: {', '.join(method_names())}."),
+                                help=f"Comma-separated: {', '.join(method_names())}; one of ours may take its "
+                                     "own switches, NAME/-ADDITION/+ADDITION (e.g. deri-igp-gip/-rope-guard)."),
     episodes: int = typer.Option(100, "--episodes", min=1, help="Episodes per method and cell (the same ones in each)."),
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of episode 0; episode i uses seed+i in every cell."),
     workers: int = typer.Option(2, "--workers", min=1, max=64, help="Episodes run at once, one process each."),
@@ -31,6 +32,9 @@ def sweep_command(
     protocol: str = typer.Option("paper", "--protocol", help=f"Episode rules for every method: {' or '.join(PROTOCOLS)}."),
     episode_plots: bool = typer.Option(False, "--episode-plots/--no-episode-plots",
                                        help="A top-down PNG per episode under cells/<shift>/episodes/<method>/."),
+    leave_one_out: bool = typer.Option(False, "--leave-one-out",
+                                       help="After each entry of ours, one entry per addition it runs, without "
+                                            "that one."),
     cluster: Optional[str] = cluster_option(),
 ) -> None:
     """Success rate of each method at nominal and under each reality-gap shift (fake world); resumes
@@ -38,12 +42,16 @@ def sweep_command(
     from app.cli.common import console, prepare_out
     from app.evaluation.sweep import shift_catalogue, sweep
     from app.evaluation.tasks import get_task
-    from app.policy.registry import DEFAULT_MODELS, check_protocol, parse_methods
+    from app.policy.registry import DEFAULT_MODELS, check_protocol, parse_methods, resolve_entries
+    from app.policy.registry import leave_one_out as expand  # the option of that name shadows it here
     from app.reporting.sweep_report import sweep_table
 
     get_task(task)  # an unknown name fails before anything is written
     check_protocol(protocol)
     chosen = parse_methods(methods, fake=True)
+    if leave_one_out:
+        chosen = expand(chosen, protocol=protocol)
+    resolve_entries(chosen, protocol=protocol)  # a switch refused or an entry repeated: before anything is written
     only = None if shifts is None else frozenset(s.strip() for s in shifts.split(",") if s.strip())
     if only is not None and not shift_catalogue().standard_set(only):
         raise typer.BadParameter(f"{shifts!r} selects no cell of the standard set", param_hint="--shifts")

@@ -2,7 +2,8 @@
 
 Episode i of a task has seed `seed + i` for every method, so every method meets the same boxes, ropes,
 agents and targets. Episodes run in worker processes (spawned: MuJoCo and torch do not survive a
-fork); each finished episode is written to `episodes/<method>/episode_<seed>.json` at once, and a
+fork); each finished episode is written to `episodes/<entry>/episode_<seed>.json` (the --methods
+entry's label, e.g. `deri-igp-gip_without-rope-guard`) at once, and a
 later run with the same task, settings, checkpoints, code and shift reuses those files, so a
 cut-short evaluation resumes. A reality-gap shift (`--shift`, defined in sim_fakes/shifts.py) applies
 to every episode; `deri sweep` (app/evaluation/sweep.py) plans one evaluation per shift and runs them
@@ -29,7 +30,7 @@ from app.core.files import file_sha256
 from app.core.errors import UserError
 from app.recording.event_log import EventLog, write_json
 from app.reporting.metrics import summarise_episodes
-from app.policy.registry import DEFAULT_MODELS, Method, get_method
+from app.policy.registry import DEFAULT_MODELS, Entry, Method, get_method, resolve_entries
 from app.recording.session import MAX_EPISODES, content_hash
 from app.core.settings import Settings
 from app.evaluation.tasks import Task, get_task
@@ -70,7 +71,7 @@ def config_hash(task: Task, settings: Settings, method: Method, models_dir: Path
                 additions: frozenset[str] = frozenset(), shift: tuple[tuple[str, float], ...] = ()) -> str:
     return content_hash({"task": asdict(task), "settings": asdict(settings), "method": method.name,
                          "additions": sorted(additions), "shift": [list(pair) for pair in shift],
-                         "models": models_fingerprint(models_dir) if method.learned else None,
+                         "models": models_fingerprint(method.models(models_dir)) if method.learned else None,
                          "code": code if code is not None else code_fingerprint()})
 
 
@@ -158,12 +159,12 @@ class Plan:
     """One evaluation before it runs: its episodes, the ones finished earlier and the jobs left."""
 
     task: Task
-    methods: list[Method]
+    methods: list[Method]  # one per --methods entry: the same method may be listed with other switches
     settings: Settings
     seeds: list[tuple[int, int]]
     first_seed: int
-    keys: dict[str, str]  # method name -> what it is recorded under
-    additions: dict[str, frozenset[str]]
+    keys: list[str]  # what each entry is recorded under (Method.label), in the order of `methods`
+    additions: dict[str, frozenset[str]]  # key -> the additions it runs
     protocol: str
     shift: tuple[tuple[str, float], ...] = ()
     shift_label: str = ""
@@ -180,46 +181,48 @@ class Plan:
                         self.additions, self.protocol, self.shift_label)
 
 
-def plan(task_name: str, methods: list[Method], episodes: int, first_seed: int, out: Path,
+def plan(task_name: str, methods: list[Method | Entry], episodes: int, first_seed: int, out: Path,
          models_dir: Path = DEFAULT_MODELS, plot_episodes: bool = True,
          sample_variance_m2: float = Settings.sample_variance_m2, protocol: str = "paper",
          with_: str | None = None, without: str | None = None, shift: tuple[tuple[str, float], ...] = (),
          shift_label: str = "", code: str | None = None) -> Plan:
-    """The episodes of every method on one task under `protocol` and `shift`, each learned one of ours
-    with --with / --without applied (a method that takes no switch refuses them in one line): the
-    records in `out` of an earlier run with the same configuration, and the jobs still to run."""
+    """The episodes of every --methods entry on one task under `protocol` and `shift`, each learned one of
+    ours with --with / --without and its own switches applied (registry.resolve_entries): the records in
+    `out` of an earlier run with the same configuration, and the jobs still to run; everything is keyed
+    by the entry's label."""
     if episodes > MAX_EPISODES:  # a typo, not a plan: the seeds and jobs alone would not fit in memory
         raise UserError(f"--episodes {episodes} is more than the {MAX_EPISODES} an evaluation may have")
     task = get_task(task_name)
     settings = replace(task.settings(Settings()), sample_variance_m2=sample_variance_m2, protocol=protocol)
-    additions = {m.name: m.additions_for(with_, without, protocol) for m in methods}  # a bad switch: one line
-    keys = {m.name: m.label(additions[m.name], protocol) for m in methods}
-    for method in methods:  # a missing checkpoint shows here, before any episode runs
+    resolved = resolve_entries(methods, with_, without, protocol)  # a bad switch or a repeated entry: one line
+    methods = [entry.method for entry, _, _ in resolved]
+    keys = [key for _, _, key in resolved]
+    additions = {key: chosen for _, chosen, key in resolved}
+    for method, key in zip(methods, keys):  # a missing checkpoint shows here, before any episode runs
         if method.learned:
-            method.policy(settings, models_dir, additions[method.name])
+            method.policy(settings, models_dir, additions[key])
     seeds = episode_seeds(first_seed, episodes)
     code = code if code is not None else code_fingerprint()
-    configs = {m.name: config_hash(task, settings, m, models_dir, code, additions[m.name], shift)
-               for m in methods}  # hashes files once
+    configs = {key: config_hash(task, settings, m, models_dir, code, additions[key], shift)
+               for m, key in zip(methods, keys)}  # hashes files once
     result = Plan(task, methods, settings, seeds, first_seed, keys, additions, protocol, shift, shift_label,
-                  records={keys[m.name]: {} for m in methods})
+                  records={key: {} for key in keys})
     for index, seed in seeds:  # episode by episode across methods: partial results stay comparable
-        for method in methods:
-            key = keys[method.name]
+        for method, key in zip(methods, keys):
             folder = out / "episodes" / key.replace(" --", "_").replace(" ", "-").replace(",", "+")
             folder.mkdir(parents=True, exist_ok=True)
-            config = configs[method.name]
+            config = configs[key]
             earlier = _finished(folder, seed, config)
             if earlier is not None:
                 result.records[key][seed] = earlier
             else:
                 result.jobs.append(EpisodeJob(method.name, task.name, index, seed, str(folder), config,
                                               str(models_dir), plot_episodes, settings,
-                                              tuple(sorted(additions[method.name])), key, shift, shift_label))
+                                              tuple(sorted(additions[key])), key, shift, shift_label))
     return result
 
 
-def evaluate(task_name: str, methods: list[Method], episodes: int, first_seed: int, workers: int, out: Path,
+def evaluate(task_name: str, methods: list[Method | Entry], episodes: int, first_seed: int, workers: int, out: Path,
              console: Console, models_dir: Path = DEFAULT_MODELS, plot_episodes: bool = True,
              sample_variance_m2: float = Settings.sample_variance_m2, protocol: str = "paper",
              with_: str | None = None, without: str | None = None,
@@ -232,7 +235,7 @@ def evaluate(task_name: str, methods: list[Method], episodes: int, first_seed: i
     p = plan(task_name, methods, episodes, first_seed, out, models_dir, plot_episodes, sample_variance_m2,
              protocol, with_, without, shift, shift_label)
     reused = sum(len(r) for r in p.records.values())
-    console.print(f"[bold]deri eval[/] {p.task.name}: {', '.join(p.keys.values())}; {episodes} episode(s) "
+    console.print(f"[bold]deri eval[/] {p.task.name}: {', '.join(p.keys)}; {episodes} episode(s) "
                   f"from seed {first_seed}, {cluster.header() if cluster else f'{workers} worker(s)'}; output in {out}"
                   + (f"; {reused} finished episode(s) reused" if reused else "") + f"; protocol {protocol}"
                   + (f"; shift {shift_label}" if shift_label else ""))
@@ -302,13 +305,12 @@ def _bar_text(method: str, records: list[dict]) -> str:
 
 
 def _summary(task: Task, methods: list[Method], records: dict[str, dict[int, dict]], seeds, first_seed: int,
-             workers: int, keys: dict[str, str], additions: dict[str, frozenset[str]], protocol: str,
+             workers: int, keys: list[str], additions: dict[str, frozenset[str]], protocol: str,
              shift_label: str = "") -> dict:
     from app.policy.additions import ADDITIONS
 
     per_method = {}
-    for method in methods:
-        key = keys[method.name]
+    for method, key in zip(methods, keys):
         finished = [records[key][seed] for _, seed in seeds if seed in records[key]]
         summary = summarise_episodes(finished) if finished else summarise_episodes([])
         summary["episodes"] = [{k: r.get(k) for k in EPISODE_KEYS} for r in finished]
@@ -316,7 +318,7 @@ def _summary(task: Task, methods: list[Method], records: dict[str, dict[int, dic
         summary["errors"] = sum(1 for r in finished if str(r["reason"]).startswith("error"))
         summary["summary"] = method.summary
         summary["policy"] = method.name
-        summary["additions"] = [n for n in ADDITIONS if n in additions[method.name]] if method.learned else []
+        summary["additions"] = [n for n in ADDITIONS if n in additions[key]] if method.learned else []
         per_method[key] = summary
     return add_intervals({"task": task.name, "task_summary": task.summary, "protocol": protocol,
                           **({"shift": shift_label} if shift_label else {}),

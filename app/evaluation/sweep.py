@@ -16,7 +16,7 @@ from rich.console import Console
 
 from app.evaluation.evaluate import Plan, plan, run_jobs
 from app.core.provenance import provenance
-from app.policy.registry import DEFAULT_MODELS, Method
+from app.policy.registry import DEFAULT_MODELS, Entry, Method
 from app.recording.event_log import write_json
 from app.reporting.statistics import paired_difference, wilson_interval
 
@@ -32,7 +32,7 @@ def cell_folder(out: Path, label: str) -> Path:
     return out / "cells" / label.replace(",", "+")
 
 
-def sweep(task_name: str, methods: list[Method], episodes: int, first_seed: int, workers: int, out: Path,
+def sweep(task_name: str, methods: list[Method | Entry], episodes: int, first_seed: int, workers: int, out: Path,
           console: Console, models_dir: Path = DEFAULT_MODELS, protocol: str = "paper",
           only: frozenset[str] | None = None, plot_episodes: bool = False, cluster=None) -> dict:
     """Run every method at nominal and under each shift of the standard set (`only`: the cells that use
@@ -52,7 +52,7 @@ def sweep(task_name: str, methods: list[Method], episodes: int, first_seed: int,
         plans[label] = plan(task_name, methods, episodes, first_seed, cell_folder(out, label), models_dir,
                             plot_episodes, protocol=protocol, shift=shift if shift else (),
                             shift_label=label if shift else "", code=code)
-    keys = list(next(iter(plans.values())).keys.values())
+    keys = list(next(iter(plans.values())).keys)
     finished = {key: [r for p in plans.values() for r in p.records[key].values()] for key in keys}
     jobs = [job for p in plans.values() for job in p.jobs]  # cell by cell: an early stop leaves whole cells
     reused = sum(len(r) for r in finished.values())
