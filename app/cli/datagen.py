@@ -33,6 +33,10 @@ def datagen(
     keep_other_rope: bool = typer.Option(
         False, "--keep-other-rope",
         help="Keep the second rope in s (by default it is cut out, as the policy does for its nets)."),
+    primitive: str = typer.Option(
+        "igp", "--primitive",
+        help="igp: grasp, pull, let go (the paper's data, for GPN, PPN and DPN); held: each scene starts with "
+             "the rope's end in the gripper and only pulls it (DeRi-Bot's data, for PPN and DPN)."),
     cluster: Optional[str] = cluster_option(),
 ) -> None:
     """Generate (or continue, or extend) a dataset; rerun the same command to resume."""
@@ -41,11 +45,14 @@ def datagen(
     if out is None or instances is None:
         raise UserError("deri datagen needs --out DIR and --instances N (or: deri datagen merge DIR... --out DIR)")
     from app.learning.datagen.generate import generate
-    from app.learning.datagen.config import GenerationConfig
+    from app.learning.datagen.config import PRIMITIVES, GenerationConfig
     from app.learning.datagen.report import displacements, plot_overview, summary_table
 
+    if primitive not in PRIMITIVES:
+        raise UserError(f"unknown --primitive {primitive!r}; valid: {', '.join(PRIMITIVES)}")
     config = GenerationConfig(seed=seed, shard_size=shard_size, actions_per_scene=actions_per_scene,
-                              second_rope_scenes=second_rope_scenes, keep_other_rope=keep_other_rope)
+                              second_rope_scenes=second_rope_scenes, keep_other_rope=keep_other_rope,
+                              primitive=primitive)
     with cluster_or_none(cluster, workers) as on:
         report = generate(out, instances, config, workers, shard, num_shards, console, on)
     moved = displacements(out, report.manifest)

@@ -1,4 +1,4 @@
-"""`deri train gpn|ppn|dpn|all`: train the learned IGP networks on a `deri datagen` dataset.
+"""`deri train gpn|ppn|dpn|all|ppn,dpn...`: train the learned IGP networks on a `deri datagen` dataset.
 
 On several GPUs or machines, start it through torchrun, e.g. two processes on one machine:
     torchrun --nproc_per_node 2 -m app.cli.train all --data DIR --preset paper --out DIR
@@ -7,7 +7,6 @@ On several GPUs or machines, start it through torchrun, e.g. two processes on on
 from __future__ import annotations
 
 import sys
-from enum import Enum
 from pathlib import Path
 from typing import Optional
 
@@ -15,17 +14,30 @@ import typer
 from rich.table import Table
 
 from app.cli.common import console, default_out
+from app.core.errors import UserError
 
 
-class NetChoice(str, Enum):
-    gpn = "gpn"
-    ppn = "ppn"
-    dpn = "dpn"
-    all = "all"
+def parse_nets(text: str) -> list[str]:
+    """`gpn`, `ppn`, `dpn`, `all` or a comma-separated list (`ppn,dpn`), trained in the order gpn, ppn,
+    dpn; one line for an unknown or repeated name."""
+    from app.policy.nets.models import NET_NAMES
+
+    names = [n.strip().lower() for n in text.split(",") if n.strip()]
+    if names == ["all"]:
+        return list(NET_NAMES)
+    unknown = [n for n in names if n not in NET_NAMES]
+    if unknown or not names:
+        raise UserError(f"unknown net {(unknown or [text])[0]!r}; choose gpn, ppn, dpn, all or a comma list "
+                        "such as ppn,dpn")
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise UserError(f"net {', '.join(repeated)} named more than once")
+    return [n for n in NET_NAMES if n in names]
 
 
 def train(
-    net: NetChoice = typer.Argument(..., help="Which network to train: gpn, ppn, dpn or all (in that order)."),
+    net: str = typer.Argument(..., help="Which networks to train: gpn, ppn, dpn, all, or a comma list such as "
+                                        "ppn,dpn (trained in the order gpn, ppn, dpn)."),
     data: Path = typer.Option(..., "--data", help="Dataset folder written by `deri datagen`."),
     preset: str = typer.Option("cpu", "--preset", help="Network size: cpu (trains on this machine) or paper."),
     out: Path = typer.Option(default_out("models"), "--out", help="Folder for <net>.pt and .onnx, report.json, curves.png."),
@@ -43,10 +55,9 @@ def train(
                                                              "instead of random weights; same preset."),
 ) -> None:
     """Train GPN, PPN and/or DPN; keeps the best epoch of each as a checkpoint with its metadata."""
-    from app.policy.nets.models import NET_NAMES
     from app.learning.training import TrainOptions, run_training
 
-    nets = list(NET_NAMES) if net is NetChoice.all else [net.value]
+    nets = parse_nets(net)
     opts = TrainOptions(epochs=epochs, batch_size=batch_size, lr=lr, patience=patience, max_instances=max_instances,
                         workers=workers, device=device, seed=seed, init_from=init)
     report = run_training(nets, data, preset, out, opts, console)

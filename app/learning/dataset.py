@@ -40,6 +40,7 @@ class DatasetInfo:
     software_version: str
     map_config: MapConfig
     keeps_other_rope: bool = False  # s shows a second agent's rope where there is one (deri datagen --keep-other-rope)
+    primitive: str = "igp"  # "held": DeRi-Bot's pulls of a rope end held from the start; no grasps for GPN
 
 
 class SplitData(torch.utils.data.Dataset):
@@ -172,9 +173,11 @@ def open_dataset(folder: Path, map_size: int, preset_name: str, max_instances: i
         if len(splits[name]) == 0:
             raise UserError(f"{manifest_path}: no grasped {name} instances"
                             f"{' within --max-instances' if max_instances else ''}; generate more data")
+    config = manifest.get("config", {}) if isinstance(manifest.get("config"), dict) else {}
     info = DatasetInfo(folder, manifest_sha, str(manifest.get("software_version", "unknown")),
                        _map_config(manifest, map_size, window_m),
-                       bool(manifest.get("config", {}).get("scene", {}).get("keep_other_rope", False)))
+                       bool(config.get("scene", {}).get("keep_other_rope", False)),
+                       str(config.get("primitive", "igp")))
     return splits, info
 
 

@@ -326,6 +326,11 @@ def run_training(nets: list[str], data: Path, preset_name: str, out: Path, opts:
                         "instances": {name: len(splits[name]) for name in SPLITS}}
         if info.keeps_other_rope:  # the policy then shows DPN every rope too (app/policy/deri_igp/)
             dataset_meta["keeps_other_rope"] = True
+        if info.primitive != "igp":  # DeRi-Bot's data: the held end is the pull's start, nothing is grasped
+            dataset_meta["primitive"] = info.primitive
+            if "gpn" in nets:
+                raise UserError(f"{data}: made with --primitive {info.primitive} (the rope's end held from the "
+                                "start), which has no grasps for GPN to learn; train ppn,dpn on it")
         report = {"preset": preset.name, "map_size": preset.map_size, "software_version": software_version(),
                   "dataset": dataset_meta, "nets": {}}
         for net in nets:

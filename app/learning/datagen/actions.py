@@ -57,9 +57,12 @@ def sample_grasp(rng: np.random.Generator, reach_map: np.ndarray, labels_full: n
 
 
 def sample_pull(rng: np.random.Generator, grasp: np.ndarray, box_xy: np.ndarray,
-                settings: Settings) -> np.ndarray | None:
-    """A pull point for the grasp (see the module's note), or None when none is found."""
+                settings: Settings, held: bool = False) -> np.ndarray | None:
+    """A pull point for the grasp (see the module's note), or None when none is found. `held`: the
+    pull starts from a rope end already in the gripper (DeRi-Bot), which may lie outside the margin;
+    its line is then checked against the full workspace, as the policy cuts such a pull."""
     workspace = settings.workspace.shrunk(settings.reach_margin)
+    line_check = settings.workspace if held and not workspace.contains(grasp) else workspace
     away = grasp[:2] - np.asarray(box_xy)[:2]
     away /= max(np.linalg.norm(away), 1e-9)
     tension = rng.random() < TENSION_FRACTION
@@ -71,7 +74,7 @@ def sample_pull(rng: np.random.Generator, grasp: np.ndarray, box_xy: np.ndarray,
         pull = np.array([radius * np.cos(angle), radius * np.sin(angle), z])
         if tension and (pull[:2] - grasp[:2]) @ away < MIN_AWAY_M:
             continue
-        if workspace.segment_violation(grasp, pull) is not None:
+        if line_check.segment_violation(grasp, pull) is not None:
             continue
         return pull
     return None

@@ -26,6 +26,10 @@ FORMAT = 1
 # and that position is the label (benchmarks/datagen_speed.py --compare-resolution).
 IMAGE_SIZE = (848, 480)
 SPLIT_TENTHS = (8, 1, 1)  # train, validation, test
+# The primitive each instance executes: "igp" grasps the rope, pulls and lets go (the paper's data,
+# Section III-G); "held" starts each scene with the rope's end in the gripper and only pulls it
+# (DeRi-Bot's primitive, app/learning/datagen/held_scene.py), for PPN and DPN only: nothing is grasped.
+PRIMITIVES = ("igp", "held")
 
 
 @dataclass(frozen=True)
@@ -41,15 +45,19 @@ class GenerationConfig:
     second_rope_scenes: float = 0.0  # fraction of scenes with a second agent's rope on the box (datagen_scene)
     # s shows the second rope too (for a DPN that sees every rope); by default it is cut out, as the policy does
     keep_other_rope: bool = False
+    primitive: str = "igp"  # one of PRIMITIVES
 
     def describe(self) -> dict:
         """Everything the shards' contents depend on, as plain JSON values. The second-rope options
-        enter only when set: datasets made before they existed keep their hash."""
+        enter only when set, and the primitive only when it is not IGP: datasets made before they
+        existed keep their hash."""
         second_rope = {"second_rope_scenes": self.second_rope_scenes} if self.second_rope_scenes else {}
         if self.keep_other_rope:
             second_rope["keep_other_rope"] = True
+        primitive = {"primitive": self.primitive} if self.primitive != "igp" else {}
         return {
             "format": FORMAT,
+            **primitive,
             "seed": self.seed,
             "shard_size": self.shard_size,
             "actions_per_scene": self.actions_per_scene,

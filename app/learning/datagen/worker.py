@@ -1,4 +1,5 @@
-"""Making one shard: scenes one after another, a few random IGP actions in each, every action one instance.
+"""Making one shard: scenes one after another, a few random IGP actions in each, every action one instance
+(or, for the held primitive, DeRi-Bot's pulls of a rope end held from the start: held_scene.py).
 
 Several actions per scene (GenerationConfig.actions_per_scene, default 5) before a reset: a reset
 costs a new MuJoCo model, renderer and settled rope (about 0.3 s of CPU, half an instance), and later
@@ -145,6 +146,9 @@ def run_scene(config: GenerationConfig, scene_seed: int, actions: int, first_id:
 def generate_shard(config: GenerationConfig, index: int, instances: int, folder: Path,
                    on_instance: Callable[[], None] = lambda: None) -> dict:
     """Make shard `index` with `instances` instances and write it; its manifest entry, counts and stats."""
+    from app.learning.datagen.held_scene import run_held_scene  # it builds on this module
+
+    scene = run_held_scene if config.primitive == "held" else run_scene
     cpu_start = time.process_time()
     seed = shard_seed(config.seed, index)
     rng = np.random.default_rng(seed)
@@ -153,7 +157,7 @@ def generate_shard(config: GenerationConfig, index: int, instances: int, folder:
     empty = 0
     while len(out) < instances:
         before = len(out)
-        run_scene(config, int(rng.integers(2**62)), min(config.actions_per_scene, instances - len(out)), first_id,
+        scene(config, int(rng.integers(2**62)), min(config.actions_per_scene, instances - len(out)), first_id,
                   out, stats, on_instance)
         empty = 0 if len(out) > before else empty + 1
         if empty >= MAX_EMPTY_SCENES:

@@ -43,6 +43,7 @@ METHOD_OPTIONS: dict[str, DeRiIGPOptions] = {
     "deri-igp-rg": DeRiIGPOptions(planner="gip", grasp="random"),
     # the same planner, sampling and selection as deri-igp-gip: only the primitive differs (Table II)
     "deri-bot": DeRiIGPOptions(planner="gip", grasp="held", additions=DERI_BOT_ADDITIONS),
+    "deri-bot-igp-nets": DeRiIGPOptions(planner="gip", grasp="held", additions=DERI_BOT_ADDITIONS),  # IGP's nets
     # the paper's method (Sections III-C to III-F) and its ablations: the same nets, sampling and
     # selection, none of our additions
     "deri-igp-paper-gip": DeRiIGPOptions(planner="gip", additions=frozenset()),

@@ -17,7 +17,6 @@ from app.perception.maps import (
     MapConfig,
     SRPMWindow,
     cell_ground_points,
-    ground_to_map_pixel,
     make_maps,
     map_pixel_to_ground,
     own_rope_only,
@@ -34,6 +33,7 @@ from app.policy.deri_igp.decision import (
     OutcomeQuery,
 )
 from app.policy.additions import ADDITIONS, EVERY_ADDITION
+from app.policy.held_end import held_end_pixel
 from app.policy.deri_igp.decision_plot import plot_decision
 from app.policy.deri_igp.options import (
     DECISION_THREADS,
@@ -229,18 +229,8 @@ class DeRiIGP(Policy):
         return self._bands[key]
 
     def _held_end_pixel(self, agent: AgentObservation, maps: AgentMaps) -> np.ndarray | None:
-        """The held end drawn into s: the tool's ground point if the camera sees it, else the rope cell
-        nearest to it on the ground (the end is out of view, the rope runs on from there)."""
-        tcp = np.asarray(agent.tcp_base, dtype=float)
-        on_ground = np.array([[tcp[0], tcp[1], 0.0]])
-        rc = ground_to_map_pixel(on_ground, agent.frame.intrinsics, agent.calibration, self.config.size)[0]
-        if rc[0] >= 0:
-            return rc
-        rope = np.argwhere(maps.labels == ROPE)
-        if len(rope) == 0:
-            return None
-        ground = cell_ground_points(agent.frame.intrinsics, agent.calibration, self.config.size)[rope[:, 0], rope[:, 1]]
-        return rope[np.nanargmin(np.linalg.norm(ground[:, :2] - tcp[:2], axis=1))]
+        """The held end drawn into s (app/policy/held_end.py, as the held data generation draws it)."""
+        return held_end_pixel(agent.tcp_base, agent.frame.intrinsics, agent.calibration, maps.labels, self.config.size)
 
     # -- pulls ------------------------------------------------------------------------------------
 
@@ -340,8 +330,15 @@ def make_policy(name: str, settings: Settings, models_dir: Path, seed: int | Non
     options = METHOD_OPTIONS.get(name)
     if options is None:
         raise UserError(f"unknown learned method {name!r}; valid: {', '.join(METHOD_OPTIONS)}")
+    held = options.grasp == "held"  # DeRi-Bot: no grasp to choose, so no GPN
+    nets = ("ppn", "dpn") if held else ("gpn", "ppn", "dpn")
+    missing = [f"{n}.pt" for n in nets if not (Path(models_dir) / f"{n}.pt").is_file()]
+    if held and missing:
+        raise UserError(f"{name}: its nets are missing from {models_dir} ({', '.join(missing)}); make them with "
+                        f"`deri datagen --primitive held --out DIR --instances N` and "
+                        f"`deri train ppn,dpn --data DIR --out {models_dir}`")
     torch.set_num_threads(1)
-    models = load_models(Path(models_dir), threads=min(cpu_threads(), DECISION_THREADS))
+    models = load_models(Path(models_dir), threads=min(cpu_threads(), DECISION_THREADS), nets=nets)
     if additions is not None:  # the command line's --with / --without (app/policy/additions.py)
         options = replace(options, additions=frozenset(additions))
     return DeRiIGP(models, settings, replace(options, seed=seed), name)

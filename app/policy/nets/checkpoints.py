@@ -108,12 +108,12 @@ def load_checkpoint(path: Path, net: str, preset: str | None = None) -> tuple[nn
 @dataclass
 class IGPModels:
     """GPN, PPN and DPN of one preset, ready for decisions; each call evaluates a whole batch without
-    grads. On the CPU a net runs in onnxruntime where its checkpoint has an ONNX file made from it
+    grads. DeRi-Bot's trio has no GPN (gpn None: its rope end is held, nothing is grasped). On the CPU a net runs in onnxruntime where its checkpoint has an ONNX file made from it
     (app/policy/nets/onnx_nets.py), else in torch (models.for_inference)."""
 
     preset: Preset
     map_config: MapConfig
-    gpn: nn.Module
+    gpn: nn.Module | None
     ppn: nn.Module
     dpn: nn.Module
     device: torch.device = field(default_factory=lambda: torch.device("cpu"))
@@ -135,6 +135,8 @@ class IGPModels:
             raise ValueError(f"{net} expects (B, {INPUT_CHANNELS[net]}, {w}, {w}) inputs, got {tuple(x.shape)}")
         if net in self.onnx:
             return torch.from_numpy(self.onnx[net](x.numpy()))
+        if getattr(self, net) is None:
+            raise ValueError(f"{net} is not among these models (DeRi-Bot's have none: nothing is grasped)")
         with torch.no_grad():  # the nets are channels-last (models.for_inference): so are their inputs
             x = x.to(self.device).contiguous(memory_format=torch.channels_last)
             return getattr(self, net)(x).float().cpu()
@@ -153,33 +155,39 @@ class IGPModels:
 
 
 def load_models(folder: Path, preset: str | None = None, map_config: MapConfig | None = None,
-                device: str | torch.device = "cpu", threads: int | None = None) -> IGPModels:
-    """gpn.pt, ppn.pt and dpn.pt from `folder`, checked against each other and, if given, the preset
-    and the map configuration the caller builds its inputs with. On the CPU, onnxruntime runs its nets
-    on `threads` threads (default: torch's setting, which the nets that torch runs use)."""
+                device: str | torch.device = "cpu", threads: int | None = None,
+                nets: tuple[str, ...] = NET_NAMES) -> IGPModels:
+    """The checkpoints of `nets` (gpn.pt, ppn.pt and dpn.pt; DeRi-Bot's: ppn and dpn) from `folder`,
+    checked against each other and, if given, the preset and the map configuration the caller builds
+    its inputs with. On the CPU, onnxruntime runs its nets on `threads` threads (default: torch's
+    setting, which the nets that torch runs use)."""
     folder = Path(folder)
-    nets, metas = {}, {}
-    for net in NET_NAMES:
-        nets[net], metas[net] = load_checkpoint(checkpoint_path(folder, net), net, preset)
-    first = metas["gpn"]
-    for net in NET_NAMES[1:]:
+    nets = tuple(n for n in NET_NAMES if n in nets)
+    loaded, metas = {}, {}
+    for net in nets:
+        loaded[net], metas[net] = load_checkpoint(checkpoint_path(folder, net), net, preset)
+    first_net = nets[0]
+    first = metas[first_net]
+    together = train_command("all" if "gpn" in nets else ",".join(nets), folder, first["preset"])
+    for net in nets[1:]:
         for key in ("preset", "map_config"):
             if metas[net][key] != first[key]:
-                raise UserError(f"{checkpoint_path(folder, net)}: {key} {metas[net][key]} differs from gpn.pt's "
-                                f"{first[key]}; retrain them together with `{train_command('all', folder, first['preset'])}`")
+                raise UserError(f"{checkpoint_path(folder, net)}: {key} {metas[net][key]} differs from "
+                                f"{first_net}.pt's {first[key]}; retrain them together with `{together}`")
     known = {f.name for f in fields(MapConfig)}
     stored = MapConfig(**{k: v for k, v in first["map_config"].items() if k in known})
     if map_config is not None and (map_config.size, map_config.srpm_window_m) != (stored.size, stored.srpm_window_m):
-        raise UserError(f"{checkpoint_path(folder, 'gpn')}: trained on {stored.size} x {stored.size} maps with a "
+        raise UserError(f"{checkpoint_path(folder, first_net)}: trained on {stored.size} x {stored.size} maps with a "
                         f"{stored.srpm_window_m} m S-RPM window, but the maps here are {map_config.size} x "
                         f"{map_config.size} with {map_config.srpm_window_m} m; retrain with "
-                        f"`{train_command('all', folder, first['preset'])}` on data of these maps")
+                        f"`{together}` on data of these maps")
     device = torch.device(device)
     onnx = {}
     if device.type == "cpu":
         threads = threads or torch.get_num_threads()
-        onnx = {net: s for net in NET_NAMES if (s := load_onnx(checkpoint_path(folder, net), threads)) is not None}
-    return IGPModels(PRESETS[first["preset"]], stored, *(for_inference(nets[n].to(device)) for n in NET_NAMES), device=device,
+        onnx = {net: s for net in nets if (s := load_onnx(checkpoint_path(folder, net), threads)) is not None}
+    ready = {n: for_inference(loaded[n].to(device)) if n in loaded else None for n in NET_NAMES}
+    return IGPModels(PRESETS[first["preset"]], stored, ready["gpn"], ready["ppn"], ready["dpn"], device=device,
                      metadata=metas, onnx=onnx)
 
 
@@ -189,6 +197,8 @@ def export_onnx_models(folder: Path) -> tuple[list[Path], list[Path]]:
     written, current = [], []
     for net in NET_NAMES:
         path = checkpoint_path(folder, net)
+        if net == "gpn" and not path.exists() and checkpoint_path(folder, "ppn").exists():
+            continue  # DeRi-Bot's folder: PPN and DPN only
         model, meta = load_checkpoint(path, net)
         try:
             if load_onnx(path, threads=1) is not None:
