@@ -10,6 +10,7 @@ from typing import Callable
 import mujoco
 import numpy as np
 
+from app.core.errors import UserError
 from app.hardware.interfaces import Arm, Clock, Gripper
 from app.hardware.motion_guard import MotionGuard
 from app.rig.rig import Agent, AgentSpec, Rig, RigRequest, WorldTruth, motion_guard
@@ -70,8 +71,11 @@ def build_world_following_rig(request: RigRequest, seed: int, settings) -> Rig:
     from sim_fakes.world_follower import FollowingClock, WorldFollower, WorldGripper, WorldTimeline
 
     timeline = WorldTimeline()
-    if any(name in ("pull-short-mm", "grasp-miss") for name, _ in request.shift):
-        raise ValueError("the pull-short-mm and grasp-miss shifts need the fake arms (--fake)")
+    if any(name == "pull-short-mm" for name, _ in request.shift):
+        # The shift is the arm's: it stops short and reports where. Here the arm is the controller the
+        # real client drives, and the world only follows the TCP that controller reports.
+        raise UserError("the pull-short-mm shift needs the fake arms (--fake): with --robot ur5e the arm is the "
+                        "controller the UR5e client drives, and the world follows the pose it reports")
     for spec in request.agents:  # a wrong host is said before the world is built
         probe_controller(spec.host)
 
@@ -81,7 +85,7 @@ def build_world_following_rig(request: RigRequest, seed: int, settings) -> Rig:
             follower = WorldFollower(world, i, timeline=timeline)
             arm.on_poll = follower
             follower(arm.tcp_pose(), arm.joint_positions())  # the world's arm starts where the real one is
-            return arm, WorldGripper(robotiq, world, i, follower)
+            return arm, WorldGripper(robotiq, world, i, follower, miss_rate=setup.grasp_miss_rate)
         except BaseException:
             robotiq.disconnect()
             arm.close()

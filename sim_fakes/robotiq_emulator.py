@@ -23,6 +23,16 @@ class RobotiqEmulator:
         self.object_at: int | None = None  # where closing fingers meet an object (a rope), if any
         self._activating = 0.0
 
+    def place_object(self, position: int | None) -> None:
+        """Where closing fingers meet an object from now on (None: nowhere). Fingers stopped on the
+        object they lose close on to the requested position, as a 2F-85 reports it: gOBJ 3, "at
+        requested position, no object detected or object has been lost / dropped" (Robotiq 2F-85 &
+        2F-140 instruction manual, gripper status registers)."""
+        with self._lock:
+            self.object_at = position
+            if position is None and self.vars["OBJ"] == 2:
+                self.vars["OBJ"] = 0  # moving again
+
     def handle(self, line: str) -> str:
         words = line.split()
         if len(words) >= 3 and words[0] == "SET" and len(words) % 2 == 1:

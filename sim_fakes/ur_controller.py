@@ -777,7 +777,7 @@ class URControllerEmulator:
             words = line.split()
             if len(words) == 3 and words[:2] == ["SET", SIM_OBJECT] and words[2].lstrip("-").isdigit():
                 position = int(words[2])
-                self.gripper.object_at = position if 0 < position <= 255 else None
+                self.gripper.place_object(position if 0 < position <= 255 else None)
                 conn.sendall(b"ack")
                 continue
             conn.sendall(self.gripper.handle(line.strip()).encode())

@@ -47,7 +47,7 @@ def _child(conn, host: str, robotiq: bool, unlock_delay_s: float, q0=None) -> No
                 emu.refuse_sessions = int(args)
                 conn.send(("ok", None))
             elif action == "gripper_object":
-                emu.gripper.object_at = args
+                emu.gripper.place_object(args)
                 conn.send(("ok", None))
             else:
                 conn.send(("error", f"unknown action {action!r}"))

@@ -14,7 +14,7 @@ waves on the floor does not cross itself, and its own links would be most of the
 fingers are mocap bodies posed from the UR5e kinematics: they are seen, never collide (a kinematic
 arm would push with infinite force, empty-handed moves may jump, and the held rope hangs against the
 wrist). A grasp switches on a `connect` between the hand and the rope link between the fingers
-(sim_fakes/gripper.py decides whether the fingers enclose it).
+(sim_fakes/grasp.py decides whether the fingers enclose it).
 """
 
 from __future__ import annotations
@@ -26,14 +26,11 @@ import numpy as np
 
 from app.hardware.ur5e import kinematics as ur5e
 from sim_fakes.appearance import PLAIN, Appearance
-from sim_fakes.physics import NOMINAL, Physics
+from sim_fakes.physics import Physics
 from sim_fakes.scenario import Scenario
 
 TIMESTEP = 0.010  # 8, 10 and 12 ms gave the same box paths to a few mm; 10 ms keeps a margin
 ROPE_LINK_LENGTH = 0.15  # 2.5-4.0 m ropes get 17-27 links: fast, still fine enough to grasp
-# The nominal rope's radius, for the Robotiq emulator's stop position (sim_fakes/world_follower.py);
-# a world's own rope is scenario.physics.
-ROPE_RADIUS = NOMINAL.rope_radius_m
 ROPE_JOINT_DAMPING = 0.002  # N m s/rad: calms the light links without slowing a pull
 # Constraint stiffness (time constant, damping ratio): MuJoCo wants the time constant at least twice
 # the timestep; these are softer still, which keeps a taut rope between a hand and the box stable.

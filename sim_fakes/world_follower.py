@@ -5,8 +5,9 @@ For `--robot ur5e --camera fake`: the arm is driven through ur-rtde against the 
 `arm.on_poll = WorldFollower(world, agent)`: at every poll of a move it puts the agent's hand where
 the arm's TCP is and advances physics by the wall time that passed, so ropes held by the hand are
 pulled along at the arm's real speed. WorldGripper lets the world decide the grasps of the real
-Robotiq client; FollowingClock keeps wall time; WorldTimeline says which rig time each moment of the
-world's time stands for (the simulated human acts in world time). sim_fakes/rig.py assembles them.
+Robotiq client, by the fake gripper's physics (sim_fakes/grasp.py); FollowingClock keeps wall time;
+WorldTimeline says which rig time each moment of the world's time stands for (the simulated human
+acts in world time). sim_fakes/rig.py assembles them.
 """
 
 from __future__ import annotations
@@ -19,9 +20,9 @@ import numpy as np
 
 from app.hardware.interfaces import Clock, Gripper
 from app.hardware.robotiq import RobotiqGripper
-from sim_fakes.gripper import CLOSED_WIDTH, GRASP_TOLERANCE, OPEN_WIDTH
+from sim_fakes.grasp import EMPTY_WIDTH, OPEN_WIDTH, FingerHold
 from sim_fakes.ur_controller import SIM_OBJECT
-from sim_fakes.world import ROPE_RADIUS, SimWorld
+from sim_fakes.world import SimWorld
 
 MAX_CATCH_UP_S = 0.1  # after a stall, do not simulate a burst: the hand would jump through the rope
 
@@ -56,7 +57,7 @@ class WorldTimeline:
 
 
 class WorldFollower:
-    def __init__(self, world: SimWorld, agent: int, gripper_opening: float = 0.085,
+    def __init__(self, world: SimWorld, agent: int, gripper_opening: float = OPEN_WIDTH,
                  timeline: WorldTimeline | None = None):
         self.world, self.agent = world, agent
         self.gripper_opening = gripper_opening
@@ -104,39 +105,48 @@ class FollowingClock(Clock):
         time.sleep(max(0.0, end - time.monotonic()))
 
 
-# Where the 2F-85's fingers stop on a rope: 0 open .. 255 closed over the 85 mm stroke.
-ROPE_STOP_POSITION = round(255 * (1 - 2 * ROPE_RADIUS / OPEN_WIDTH))
+def rope_stop_position(rope_diameter_m: float) -> int:
+    """Where the 2F-85's fingers stop on a rope this thick: 0 open .. 255 closed over the 85 mm stroke."""
+    return round(255 * (1 - rope_diameter_m / OPEN_WIDTH))
 
 
 class WorldGripper(Gripper):
     """The real Robotiq client on the emulated URCap, its fingers in the MuJoCo world.
 
-    Before closing, the world says whether a rope lies between the fingers (the nearest rope link, as
-    the fake gripper judges it); the emulated gripper is told where its fingers would meet it
-    (ur_controller.SIM_OBJECT), and the grasp counts when the client reads OBJ 2 back. A held rope
-    is tied to the hand, as in the fake world.
+    The grasp is the fake gripper's (sim_fakes/grasp.py, FingerHold): before closing, the world says
+    which rope the fingers enclose, less the misses (`miss_rate`, the same stream per scenario seed
+    and agent); the emulated gripper is told where its fingers meet that rope (ur_controller.SIM_OBJECT),
+    and the grasp counts when the client reads OBJ 2 back. The held rope slides through the fingers
+    under a pull over HOLD_FORCE_N; when its end slides out the emulated gripper is told that its
+    object is gone, so its fingers close on and the client reads the grasp lost.
     """
 
-    def __init__(self, robotiq: RobotiqGripper, world: SimWorld, agent: int, follower: WorldFollower):
+    def __init__(self, robotiq: RobotiqGripper, world: SimWorld, agent: int, follower: WorldFollower,
+                 miss_rate: float = 0.0, rng: np.random.Generator | None = None):
         self.robotiq, self.world, self.agent, self.follower = robotiq, world, agent, follower
-        self._hand = world.model.body(f"hand{agent}").id
-        self.held: int | None = None  # equality id while holding a rope link
+        self.fingers = FingerHold(world, agent, miss_rate, rng, on_lost=self._rope_lost)
+
+    @property
+    def held(self) -> int | None:
+        """The equality id while the world's hand holds a rope link."""
+        return self.fingers.held
 
     def close(self) -> bool:
-        mujoco.mj_kinematics(self.world.model, self.world.data)  # the hand where the arm put it
-        dist, rope, link, along = self.world.nearest_rope_link(self.world.data.xpos[self._hand])
-        on_rope = dist <= GRASP_TOLERANCE
-        self.robotiq.client.set(**{SIM_OBJECT: ROPE_STOP_POSITION if on_rope else -1})
+        grip = None
+        if self.held is None:
+            mujoco.mj_kinematics(self.world.model, self.world.data)  # the hand where the arm put it
+            grip = self.fingers.closing_on(self.follower.gripper_opening)
+        on_rope = grip is not None or self.held is not None
+        stop = rope_stop_position(self.world.physics.rope_diameter_m)
+        self.robotiq.client.set(**{SIM_OBJECT: stop if on_rope else -1})
         grasped = self.robotiq.close()
-        self._show(CLOSED_WIDTH)
-        if grasped and self.held is None:
-            self.held = self.world.tie(f"grasp{self.agent}_{rope}_{link}", f"hand{self.agent}", rope, link, along)
+        self._show(self.world.physics.rope_diameter_m if grasped else EMPTY_WIDTH)
+        if grasped and grip is not None:
+            self.fingers.hold(grip)
         return grasped
 
     def open(self) -> None:
-        if self.held is not None:
-            self.world.untie(self.held)
-            self.held = None
+        self.fingers.release()
         self.robotiq.open()
         self._show(OPEN_WIDTH)
 
@@ -145,6 +155,9 @@ class WorldGripper(Gripper):
 
     def disconnect(self) -> None:
         self.robotiq.disconnect()
+
+    def _rope_lost(self) -> None:
+        self.robotiq.client.set(**{SIM_OBJECT: -1})
 
     def _show(self, width: float) -> None:
         self.follower.gripper_opening = width

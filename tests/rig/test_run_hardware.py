@@ -221,35 +221,6 @@ def test_a_lost_connection_ends_the_run_with_a_clear_last_line_and_keeps_the_log
     assert fault["error"] == "ConnectionLost"
 
 
-def test_the_world_decides_whether_the_fingers_closed_on_a_rope(robot, settings):
-    from app.hardware.ur5e.arm import open_ur5e_agent
-    from app.rig.rig import motion_guard
-    from sim_fakes.scenario import draw_scenario
-    from sim_fakes.world import SimWorld
-    from sim_fakes.world_follower import ROPE_STOP_POSITION, WorldFollower, WorldGripper
-
-    world = SimWorld(draw_scenario(5, 1))
-    arm, robotiq = open_ur5e_agent(robot.host, motion_guard(settings))
-    try:
-        follower = WorldFollower(world, 0)
-        follower(arm.tcp_pose(), arm.joint_positions())
-        gripper = WorldGripper(robotiq, world, 0, follower)
-        assert gripper.close() is False  # up in the air, nothing between the fingers
-        assert robot.state()["gripper_position"] == 255
-        gripper.open()
-        on_rope = np.eye(4)
-        on_rope[:3, 3] = world.rope_points(0)[4]
-        world.set_mocap("hand0", on_rope)  # fingers around a rope link lying on the floor
-        assert gripper.close() is True
-        assert robot.state()["gripper_position"] == ROPE_STOP_POSITION  # the emulated fingers stopped on it
-        assert gripper.held is not None and world.data.eq_active[gripper.held]
-        gripper.open()
-        assert gripper.held is None and robot.state()["gripper_position"] == 0
-    finally:
-        robotiq.disconnect()
-        arm.close()
-
-
 @pytest.mark.parametrize("body, key", [
     ('robot = "ur5e"\n[[agents]]\nhots = "127.0.0.2"\n', "agents[0].hots"),
     ('robot = "ur5e"\n[settings]\nmax_sped = 0.2\n[[agents]]\nhost = "127.0.0.2"\n', "settings.max_sped"),

@@ -10,7 +10,8 @@ import pytest
 from app.core.settings import Settings
 from app.hardware.motion_guard import MotionGuard
 from sim_fakes.arm import FakeArm
-from sim_fakes.gripper import HOLD_FORCE_N, FakeGripper, rope_between_fingers
+from sim_fakes.grasp import HOLD_FORCE_N, rope_between_fingers
+from sim_fakes.gripper import FakeGripper
 from sim_fakes.physics import NOMINAL
 from sim_fakes.scenario import AgentPlacement, Scenario
 from sim_fakes.world import ROPE_LINK_LENGTH, SimWorld

@@ -16,7 +16,7 @@ from app.rig.rig import RigRequest
 from sim_fakes import shifts
 from sim_fakes.appearance import HUE_TOLERANCE_DEG, SATURATION_SCALE, VALUE_SCALE
 from sim_fakes.camera import BASELINE_M, SUBPIXEL
-from sim_fakes.gripper import rope_between_fingers
+from sim_fakes.grasp import rope_between_fingers
 from sim_fakes.world import T_base_camera
 
 SEED = 3
