@@ -260,17 +260,17 @@ def _merge_report(out: Path, report: dict) -> dict:
     return report
 
 
-def _complete_from(source: Path, out: Path, report: dict) -> None:
-    """Fine-tuning some nets into a new folder: the nets it lacks come as they are from the folder the
-    tuned ones started from, so that `out` is a models folder the policy loads. Their report entries
-    come along, marked with where they came from and the data they learned from."""
+def _complete_from(source: Path, out: Path, report: dict, wanted: tuple[str, ...] = NET_NAMES) -> None:
+    """Fine-tuning some nets into a new folder: the nets it lacks of `wanted` come as they are from the
+    folder the tuned ones started from, so that `out` is a models folder the policy loads. Their report
+    entries come along, marked with where they came from and the data they learned from."""
     if out.resolve() == Path(source).resolve():
         return
     try:
         earlier = json.loads((Path(source) / "report.json").read_text())
     except (OSError, json.JSONDecodeError, UnicodeDecodeError):
         earlier = {}
-    for net in NET_NAMES:
+    for net in wanted:
         checkpoint = checkpoint_path(out, net)
         if net in report["nets"] or checkpoint.exists():
             continue
@@ -338,7 +338,8 @@ def run_training(nets: list[str], data: Path, preset_name: str, out: Path, opts:
         if ctx.is_main:
             report = _merge_report(out, report)
             if opts.init_from is not None:
-                _complete_from(opts.init_from, out, report)
+                # DeRi-Bot's folder holds PPN and DPN only: its rope end is held, nothing is grasped
+                _complete_from(opts.init_from, out, report, ("ppn", "dpn") if info.primitive == "held" else NET_NAMES)
             (out / "report.json").write_text(json.dumps(report, indent=2))
             plot_curves(report["nets"], out / "curves.png")
         if ctx.world_size > 1:
