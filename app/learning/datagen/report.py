@@ -47,7 +47,8 @@ def summary_table(manifest: dict, moved: np.ndarray, title: str, rate: float | N
     table.add_row("instances (train / validation / test)",
                   f"{n} ({' / '.join(str(manifest['counts'][s]) for s in SPLIT_NAMES)})")
     if n:
-        table.add_row("grasped", f"{stats['grasped']} ({100 * stats['grasped'] / n:.1f}%)")
+        held = manifest["config"].get("primitive") == "held"  # the end was in the gripper from the start
+        table.add_row("rope end still held" if held else "grasped", f"{stats['grasped']} ({100 * stats['grasped'] / n:.1f}%)")
         table.add_row("box moved > 5 cm", f"{stats['moved']} ({100 * stats['moved'] / n:.1f}%)")
         big = moved[moved > 0.05]
         if len(big):
