@@ -123,10 +123,20 @@ def _row(task: str, label: str, entry: dict, first: tuple[str, dict]) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
+def entry_text(label: str) -> str:
+    """A row's label as a --methods entry: 'deri-igp-gip --without settle,let-go' -> 'deri-igp-gip/-settle/-let-go'."""
+    name, *rest = label.split(" --")
+    switches = []
+    for part in rest:
+        kind, _, names = part.partition(" ")
+        switches += [("/+" if kind == "with" else "/-") + n for n in names.split(",") if n]
+    return name + "".join(switches)
+
+
 def rerun_command(run: Run, labels: list[str]) -> str:
     """The `deri eval` command that reruns these rows of the run (its task, seeds, protocol and shift)."""
     s = run.summary
-    words = ["deri", "eval", "--fake", "--task", s["task"], "--methods", ",".join(labels),
+    words = ["deri", "eval", "--fake", "--task", s["task"], "--methods", ",".join(entry_text(n) for n in labels),
              "--episodes", str(s.get("episodes_requested", len(s.get("seeds", [])))),
              "--seed", str(s.get("first_seed")), "--protocol", s.get("protocol", "paper")]
     if s.get("shift"):

@@ -61,6 +61,7 @@ def test_rows_go_to_their_tables_with_paired_differences_against_the_first_row(r
     assert "| `deri-igp-gip` | 100% (10/10) | 72-100% | - |" in ours  # the first row is what the rest are read against
     [ablation] = [line for line in ours.splitlines() if line.startswith("| `deri-igp-gip --without rope-guard`")]
     assert "50% (5/10)" in ablation and "| -50 (" in ablation  # the addition's effect, pair by pair
+    assert "--methods deri-igp-gip,deri-igp-gip/-rope-guard --episodes 10" in ours  # reruns as entries
     table_ii = _section(report, "Table II")
     assert "`deri-bot` | 30% (3/10)" in table_ii and "| 32% |" in table_ii and "seeds 300-309" in table_ii
     assert "Not run in the folders given." in _section(report, "Distant acquisition")
