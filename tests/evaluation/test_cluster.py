@@ -10,10 +10,13 @@ import pytest
 
 from tests.ray_head import HEAD, deri, deri_line, needs_namespaces, run_with_head
 
-# One episode of a baseline and one of the paper's learned method (its checkpoints travel to the node);
-# seed 1's episodes end within a few steps (tests/evaluation/test_eval.py).
-EVAL = ("eval", "--fake", "--task", "goal-reaching", "--methods", "tda,deri-igp-paper-gip", "--episodes", "1",
-        "--seed", "1")
+# One episode of a baseline, one of the paper's learned method (its checkpoints travel to the node) and one
+# of ours with and without the rope guard (two entries of one method, each under its label); seed 1's
+# episodes end within a few steps (tests/evaluation/test_eval.py).
+EVAL = ("eval", "--fake", "--task", "goal-reaching", "--methods",
+        "tda,deri-igp-paper-gip,deri-igp-gip,deri-igp-gip/-rope-guard", "--episodes", "1", "--seed", "1")
+NAMES = ["tda", "deri-igp-paper-gip", "deri-igp-gip", "deri-igp-gip --without rope-guard"]
+FOLDERS = ["tda", "deri-igp-paper-gip", "deri-igp-gip", "deri-igp-gip_without-rope-guard"]
 # The reality-gap sweep's nominal cell and the two box-mass cells, one baseline episode each.
 SWEEP = ("sweep", "--methods", "tda", "--episodes", "1", "--seed", "1", "--shifts", "box-mass")
 
@@ -51,21 +54,21 @@ def test_eval_on_a_ray_head_has_the_episodes_of_workers_2(evaluations):
     assert f"Ray cluster {HEAD}: 1 node(s), 2 CPU(s)" in logs["first"]
     cluster = json.loads((root / "cluster" / "eval.json").read_text())
     workers = json.loads((root / "workers" / "eval.json").read_text())
-    assert list(cluster["methods"]) == list(workers["methods"]) == ["tda", "deri-igp-paper-gip"]
+    assert list(cluster["methods"]) == list(workers["methods"]) == NAMES
     for name, method in workers["methods"].items():
         assert cluster["methods"][name]["success_rate"] == method["success_rate"]
         assert cluster["methods"][name]["episodes"] == method["episodes"]  # seed, success, offsets, steps, reason
         assert method["episodes"] and method["errors"] == 0
     # metadata: the tasks per node, the workers' versions, and the episode files written here
-    assert sum(cluster["cluster"]["episodes_per_node"].values()) == 2
+    assert sum(cluster["cluster"]["episodes_per_node"].values()) == len(NAMES)
     assert all(node.startswith("127.0.0.1/") for node in cluster["cluster"]["episodes_per_node"])
     assert cluster["cluster"]["tasks_per_node"] == {}  # the rerun ran none
     assert cluster["provenance"]["ran_on"] == "ray cluster"
     assert cluster["provenance"]["libraries"] == workers["provenance"]["libraries"]
-    for name in ("tda", "deri-igp-paper-gip"):
+    for label, name in zip(NAMES, FOLDERS):
         folder = root / "cluster" / "episodes" / name
         record = json.loads((folder / "episode_00001.json").read_text())
-        assert record["node"].startswith("127.0.0.1/")
+        assert record["node"].startswith("127.0.0.1/") and record["method"] == label
         assert (folder / "episode_00001.png").read_bytes().startswith(b"\x89PNG")
         ours = [json.loads(line)["type"] for line in (folder / "events_00001.jsonl").open()]
         log = root / "workers" / "episodes" / name / "events_00001.jsonl"
@@ -75,7 +78,7 @@ def test_eval_on_a_ray_head_has_the_episodes_of_workers_2(evaluations):
 
 def test_a_rerun_on_the_cluster_reuses_the_finished_episodes(evaluations):
     root, logs = evaluations
-    assert "2 finished episode(s) reused" in logs["again"], logs["again"]
+    assert f"{len(NAMES)} finished episode(s) reused" in logs["again"], logs["again"]
     assert json.loads((root / "cluster" / "eval.json").read_text())["methods"]["tda"]["episodes_finished"] == 1
 
 
