@@ -54,3 +54,10 @@ def shown(value) -> str:
     except (ValueError, RecursionError):  # an int past Python's 4300 digits, a structure nested past its stack
         text = f"<a {type(value).__name__} too large to show>"
     return one_line(text, ONE_LINE_LIMIT)
+
+
+def worker_died(what: str) -> Fault:
+    """A pool's worker process ended without a word (SIGKILL, the kernel's out-of-memory killer): the
+    one line that says so. What finished is on disk already, so the same command resumes."""
+    return Fault(f"a {what} worker process died (killed, or out of memory); what finished is kept: "
+                 "rerun the same command to go on")

@@ -19,6 +19,7 @@ import os
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable
@@ -27,7 +28,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from app.core.files import file_sha256
-from app.core.errors import UserError
+from app.core.errors import UserError, worker_died
 from app.recording.event_log import EventLog, write_json
 from app.reporting.metrics import summarise_episodes
 from app.policy.registry import DEFAULT_MODELS, Entry, Method, get_method, resolve_entries
@@ -293,6 +294,8 @@ def run_jobs(jobs: list[EpisodeJob], workers: int, finished: dict[str, list[dict
                     finished_now, pending = wait(pending, return_when=FIRST_COMPLETED)
                     for future in finished_now:
                         done(future.result())
+            except BrokenProcessPool:
+                raise worker_died("evaluation") from None
             except BaseException:
                 for future in pending:
                     future.cancel()

@@ -14,6 +14,7 @@ import queue
 import time
 from collections import Counter
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +28,7 @@ from app.learning.datagen.config import GenerationConfig
 from app.learning.datagen.store import (
     MANIFEST, SHARDS, add_shard, file_sha256, new_manifest, read_manifest, write_manifest,
 )
-from app.core.errors import UserError
+from app.core.errors import UserError, worker_died
 
 
 @dataclass(frozen=True)
@@ -203,6 +204,9 @@ def _run_pool(config: GenerationConfig, out: Path, todo: list[tuple[int, int]], 
             for future in finished:
                 record(future.result())
         advance(_drain(progress_queue))
+    except BrokenProcessPool:
+        executor.shutdown(wait=False, cancel_futures=True)
+        raise worker_died("datagen") from None
     except BaseException:  # a worker failed, or Ctrl-C: leave the running shards, they are made again
         executor.shutdown(wait=False, cancel_futures=True)
         raise
