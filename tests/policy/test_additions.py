@@ -83,13 +83,14 @@ def test_the_paper_method_decides_as_a_policy_with_no_addition_and_unlike_ours(p
 
 
 # (seed, target offset from the box or None for the episode's own target, the addition that acts there),
-# found by trying seeds 0-40 with the target as drawn, 0.13 m from the box and 1.2 m beside it
+# found by trying seeds 0-40 with the target as drawn, 0.13 m from the box and 1.2 m beside it (for the
+# shipped models: a retrain moves them)
 WHERE_IT_ACTS = [
     (0, None, "own-rope"),
-    (2, None, "rope-guard"),
+    (3, None, "rope-guard"),
     (0, (0.12, 0.05), "settle"),
     (2, (0.12, 0.05), "let-go"),
-    (0, (-1.2, 0.0), "set-up"),
+    (30, (-1.2, 0.0), "set-up"),
 ]
 
 

@@ -47,14 +47,14 @@ def test_a_fake_run_with_the_learned_policy_weighs_eleven_candidates_per_agent(t
 
 
 def test_a_run_ends_without_a_pull_not_predicted_to_get_nearer(tmp_path):
-    """Step 7 under `--protocol settle` (under `paper` no method may stop early). Seed 2049 with the
-    shipped models: after two pulls the box lies 0.16 m from the target, within
-    the success distance, and the only agent with rope in reach has no pull that DPN predicts brings
-    it nearer by more than a pixel of the S-RPM window, so none is made (step 7). If the models are
-    retrained, find another such seed with `deri eval` (reason settled)."""
+    """Step 7 under `--protocol settle` (under `paper` no method may stop early). Seed 2037 with the
+    shipped models: after two pulls the box lies within the success distance, and no agent has a pull
+    that DPN predicts brings it nearer by more than a pixel of the S-RPM window, so none is made
+    (step 7). If the models are retrained, find another such seed with `deri eval --protocol settle`
+    (reason settled)."""
     env = dict(os.environ)
     done = subprocess.run([sys.executable, "-c", "from app.cli.main import main; main()", "run", "--fake",
-                           "--policy", "deri-igp-gip", "--protocol", "settle", "--seed", "2049",
+                           "--policy", "deri-igp-gip", "--protocol", "settle", "--seed", "2037",
                            "--out", str(tmp_path)],
                           capture_output=True, text=True, env=env, timeout=600, cwd="/")
     assert done.returncode == 0, done.stderr
