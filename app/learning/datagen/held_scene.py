@@ -23,7 +23,7 @@ from app.hardware.motion_guard import PoseRefused
 from app.learning.datagen.actions import sample_pull
 from app.learning.datagen.config import GenerationConfig, split_of
 from app.learning.datagen.scene import SimAgent, build_scene
-from app.learning.datagen.worker import MOVED_M, Instances, look
+from app.learning.datagen.worker import Instances, keep_outcome, look
 from app.policy.base import IGPAction
 from app.policy.held_end import held_end_pixel
 
@@ -76,19 +76,10 @@ def run_held_scene(config: GenerationConfig, scene_seed: int, actions: int, firs
             except PoseRefused:  # no tool-down joint solution on the way: the rope stays where the arm stopped
                 stats["refused by the arm"] += 1
                 break
-            agent.settle()
-            after = look(agent, config)
-            if after.box_base is None:  # no label for this one; the box has left the view
-                stats["box left the view"] += 1
+            after = keep_outcome(agent, config, out, before, true_before, start, pull,
+                                 np.asarray(pixel, dtype=np.int16), held, split, first_id, stats)
+            if after is None:
                 break
-            true_after = agent.box_indicator_true()
-            out.add(depth=before.maps.depth, labels=before.maps.labels, reach=before.maps.reach,
-                    box_before=before.box_base, box_after=after.box_base, box_before_true=true_before,
-                    box_after_true=true_after, grasp_base=start, pull_base=pull,
-                    grasp_pixel=np.asarray(pixel, dtype=np.int16), grasped=held, split=split,
-                    instance_id=first_id + len(out))
-            stats["grasped"] += int(held)
-            stats["moved"] += int(np.linalg.norm((true_after - true_before)[:2]) > MOVED_M)
             on_instance()
             if not held:  # the end slipped out: the scene's premise is gone
                 stats["rope end lost"] += 1

@@ -89,6 +89,26 @@ class Instances:
         }
 
 
+def keep_outcome(agent: SimAgent, config: GenerationConfig, out: Instances, before: Look, true_before: np.ndarray,
+                 grasp_base, pull_base, grasp_pixel, grasped: bool, split: int, first_id: int,
+                 stats: Counter) -> Look | None:
+    """After an executed action: let the world settle, look again and keep the instance (the maps before,
+    the action, the box after). None when the box has left the view: no label, and the scene ends."""
+    agent.settle()
+    after = look(agent, config)
+    if after.box_base is None:
+        stats["box left the view"] += 1
+        return None
+    true_after = agent.box_indicator_true()
+    out.add(depth=before.maps.depth, labels=before.maps.labels, reach=before.maps.reach,
+            box_before=before.box_base, box_after=after.box_base, box_before_true=true_before,
+            box_after_true=true_after, grasp_base=grasp_base, pull_base=pull_base,
+            grasp_pixel=grasp_pixel, grasped=grasped, split=split, instance_id=first_id + len(out))
+    stats["grasped"] += int(grasped)
+    stats["moved"] += int(np.linalg.norm((true_after - true_before)[:2]) > MOVED_M)
+    return after
+
+
 def run_scene(config: GenerationConfig, scene_seed: int, actions: int, first_id: int, out: Instances,
               stats: Counter, on_instance: Callable[[], None]) -> None:
     """Up to `actions` instances from one freshly drawn scene, appended to `out`."""
@@ -122,18 +142,10 @@ def run_scene(config: GenerationConfig, scene_seed: int, actions: int, first_id:
                 agent.settle()
                 before = look(agent, config)
                 continue
-            agent.settle()
-            after = look(agent, config)
-            if after.box_base is None:  # no label for this one; the box has left the view
-                stats["box left the view"] += 1
+            after = keep_outcome(agent, config, out, before, true_before, action.grasp_base, action.pull_base,
+                                 action.grasp_pixel, grasped, split, first_id, stats)
+            if after is None:
                 break
-            true_after = agent.box_indicator_true()
-            out.add(depth=before.maps.depth, labels=before.maps.labels, reach=before.maps.reach,
-                    box_before=before.box_base, box_after=after.box_base, box_before_true=true_before,
-                    box_after_true=true_after, grasp_base=action.grasp_base, pull_base=action.pull_base,
-                    grasp_pixel=action.grasp_pixel, grasped=grasped, split=split, instance_id=first_id + len(out))
-            stats["grasped"] += int(grasped)
-            stats["moved"] += int(np.linalg.norm((true_after - true_before)[:2]) > MOVED_M)
             on_instance()
             before = after
     except SimulationDiverged:
