@@ -150,7 +150,25 @@ class Workspace:
                 q[:2] = direction * self.min_radius * (1 + 1e-6)
             if self.contains(q):
                 break
+        if not self.contains(q):  # stalled where the push off the cylinder leaves the box (a face near the axis)
+            q = self._around_the_cylinder(np.asarray(p, dtype=float), q)
         return q
+
+    def _around_the_cylinder(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """The admissible point nearest p among those at q's height where the inner cylinder (widened by
+        the push's margin) meets a vertical box face, and the box's vertical edges; q when none is."""
+        lo, hi = self.box_min, self.box_max
+        r = self.min_radius * (1 + 1e-6)
+        candidates = [np.array([x, y, q[2]]) for x in (lo[0], hi[0]) for y in (lo[1], hi[1])]
+        for axis in (0, 1):
+            for face in (lo[axis], hi[axis]):
+                if abs(face) <= r:
+                    for sign in (-1.0, 1.0):
+                        c = np.array([0.0, 0.0, q[2]])
+                        c[axis], c[1 - axis] = face, sign * np.sqrt(r * r - face * face)
+                        candidates.append(c)
+        admitted = [c for c in candidates if self.contains(c)]
+        return min(admitted, key=lambda c: float(np.linalg.norm(c - p))) if admitted else q
 
     def admits(self, points: np.ndarray) -> np.ndarray:
         """Per row of `points` (N x 3), whether violation() would pass it: the same tests, all at once."""

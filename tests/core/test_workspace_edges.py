@@ -70,6 +70,8 @@ def test_a_point_on_the_inner_cylinder_is_inside():
 
 
 def test_a_segment_that_grazes_the_inner_cylinder_is_admitted_and_one_that_cuts_it_is_not():
+    # nearly vertical (0.5 um across) along the cylinder's face
+    assert WS.segment_violation([0.25, 0.0, 0.1], [0.25 + 5e-7, 0.0, 0.3]) is None
     for x in (0.25, 0.25 - TOL):  # tangent to the cylinder at (x, 0)
         assert WS.segment_violation([x, -0.3, 0.2], [x, 0.3, 0.2]) is None
     why = WS.segment_violation([0.24, -0.3, 0.2], [0.24, 0.3, 0.2])
@@ -118,6 +120,35 @@ def test_project_into_the_corner_of_a_face_and_the_cylinder_lands_inside_near_it
     assert ws.contains(q)
     corner = np.array([np.sqrt(0.25**2 - 0.1**2), 0.1, 0.2])
     np.testing.assert_allclose(q, corner, atol=1e-3)
+
+
+def test_project_leaves_a_point_on_a_face_or_the_cylinder_where_it_is():
+    for p in ([0.25, 0.0, 0.2], [0.5, 0.0, 0.45], [0.5, -0.5, 0.0], [-0.45, 0.3, 0.2], [0.0, -0.25, 0.3]):
+        np.testing.assert_array_equal(WS.project(np.array(p)), p)
+
+
+def test_project_within_the_tolerance_of_the_base_axis_goes_along_x():
+    np.testing.assert_allclose(WS.project(np.array([0.0, TOL, 0.2])), [0.25, 0.0, 0.2], atol=1e-6)
+
+
+def test_project_where_the_push_off_the_cylinder_leaves_the_box_lands_inside():
+    # The box ends at y = 0.1 and x = 0: from the base axis's side the push off the cylinder goes along +y,
+    # out of the box, and the clip brings it back (the alternating projections stall at (0, 0.1)).
+    ws = Workspace(box_min=(0.0, -0.85, 0.0), box_max=(0.85, 0.1, 0.45))
+    corner = [np.sqrt(0.25**2 - 0.1**2), 0.1]  # where the cylinder meets the face y = 0.1
+    for p in ([-0.3, 1.46, 0.2], [-0.5, 0.5, 0.3], [0.0, 0.3, 0.1]):
+        q = ws.project(np.array(p))
+        assert ws.contains(q), (p, q)
+        np.testing.assert_allclose(q, [*corner, p[2]], atol=1e-6)
+
+
+def test_project_into_a_thin_ring_between_the_cylinder_and_the_sphere_alternates_until_inside():
+    # The push off the cylinder leaves the 0.3 m sphere; it takes tens of alternations to reach the rim
+    # where the two meet, at 0.25 m from the axis and sqrt(0.3^2 - 0.25^2) m above the shoulder.
+    ws = Workspace(reach=0.3, min_radius=0.25)
+    q = ws.project(np.array([0.1, 0.0, 0.4]))
+    assert ws.contains(q)
+    np.testing.assert_allclose(q, [0.25, 0.0, UR5E_SHOULDER[2] + np.sqrt(0.3**2 - 0.25**2)], atol=1e-4)
 
 
 # --- clip_segment(): the last of 100 evenly spaced samples before the first refused one --------------
@@ -183,6 +214,10 @@ def test_reach_refusal_says_where_the_sphere_is():
     assert moved.key == "reach"
     assert moved.why.startswith("0.8 m around (0, 0, 0.2625), 0.100 m from the shoulder, is beyond")
     Workspace(reach=REACH_M + TOL)  # the tolerance, inclusive
+    # a centre moved by exactly the tolerance: the refusal says where it is; widening calls it the reach
+    nudged = (TOL, 0.0, UR5E_SHOULDER[2])
+    assert refusal(lambda: Workspace(centre=nudged, reach=0.851)).why.startswith("0.851 m around (1e-09, 0, 0.1625)")
+    assert Workspace(centre=nudged, reach=0.8).widening(Workspace(reach=0.75))[0] == "reach"
 
 
 def test_a_centre_exactly_at_the_reach_is_not_refused_as_a_centre():
