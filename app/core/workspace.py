@@ -156,17 +156,17 @@ class Workspace:
 
     def _around_the_cylinder(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
         """The admissible point nearest p among those at q's height where the inner cylinder (widened by
-        the push's margin) meets a vertical box face, and the box's vertical edges; q when none is."""
-        lo, hi = self.box_min, self.box_max
+        the push's margin) meets a vertical box face; q when none is. (The box's vertical edges never
+        come nearer: q lies inside the cylinder, so the arc of it inside the box is closer.)"""
         r = self.min_radius * (1 + 1e-6)
-        candidates = [np.array([x, y, q[2]]) for x in (lo[0], hi[0]) for y in (lo[1], hi[1])]
+        candidates = []
         for axis in (0, 1):
-            for face in (lo[axis], hi[axis]):
+            for face in (self.box_min[axis], self.box_max[axis]):
                 if abs(face) <= r:
                     for sign in (-1.0, 1.0):
-                        c = np.array([0.0, 0.0, q[2]])
-                        c[axis], c[1 - axis] = face, sign * np.sqrt(r * r - face * face)
-                        candidates.append(c)
+                        along = sign * np.sqrt(r * r - face * face)
+                        x, y = (face, along) if axis == 0 else (along, face)
+                        candidates.append(np.array([x, y, q[2]]))
         admitted = [c for c in candidates if self.contains(c)]
         return min(admitted, key=lambda c: float(np.linalg.norm(c - p))) if admitted else q
 

@@ -140,6 +140,17 @@ def test_project_where_the_push_off_the_cylinder_leaves_the_box_lands_inside():
         q = ws.project(np.array(p))
         assert ws.contains(q), (p, q)
         np.testing.assert_allclose(q, [*corner, p[2]], atol=1e-6)
+    q = ws.project(np.array([-0.3, 1.46, 0.7]))  # above the box too: lands at the top face
+    np.testing.assert_allclose(q, [*corner, 0.45], atol=1e-6)
+    mirrored = Workspace(box_min=(-0.85, -0.1, 0.0), box_max=(0.0, 0.85, 0.45))
+    for p in ([0.3, -1.46, 0.2], [0.5, -0.5, 0.3]):
+        q = mirrored.project(np.array(p))
+        assert mirrored.contains(q), (p, q)
+        np.testing.assert_allclose(q, [-corner[0], -corner[1], p[2]], atol=1e-6)
+    transposed = Workspace(box_min=(-0.45, 0.0, 0.0), box_max=(0.1, 0.85, 0.45))  # the face x = 0.1
+    q = transposed.project(np.array([1.46, -0.3, 0.2]))
+    assert transposed.contains(q)
+    np.testing.assert_allclose(q, [corner[1], corner[0], 0.2], atol=1e-6)
 
 
 def test_project_into_a_thin_ring_between_the_cylinder_and_the_sphere_alternates_until_inside():
