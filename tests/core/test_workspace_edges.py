@@ -182,20 +182,20 @@ def test_clip_segment_keeps_a_first_sample_that_is_admitted():
 
 def test_widening_names_the_field_that_widens_and_tolerates_the_tolerance():
     outer = Workspace(box_min=(-0.4, -0.8, 0.05), box_max=(0.8, 0.8, 0.4), reach=0.8, min_radius=0.25)
-    same = dict(box_min=outer.box_min, box_max=outer.box_max, reach=outer.reach, min_radius=outer.min_radius)
+    same = {"box_min": outer.box_min, "box_max": outer.box_max, "reach": outer.reach, "min_radius": outer.min_radius}
     assert outer.widening(outer) is None
     at_tolerance = [
-        dict(box_min=(-0.4 - TOL, -0.8, 0.05)), dict(box_max=(0.8, 0.8 + TOL, 0.4)),
-        dict(reach=0.8 + TOL), dict(min_radius=0.25 - TOL)]
+        {"box_min": (-0.4 - TOL, -0.8, 0.05)}, {"box_max": (0.8, 0.8 + TOL, 0.4)},
+        {"reach": 0.8 + TOL}, {"min_radius": 0.25 - TOL}]
     for change in at_tolerance:
         assert Workspace(**{**same, **change}).widening(outer) is None, change
     cases = [
-        (dict(box_min=(-0.4, -0.8 - 1e-6, 0.05)), "box_min", "y = -0.800001 m is below -0.8 m"),
-        (dict(box_max=(0.8, 0.8, 0.41)), "box_max", "z = 0.41 m is above 0.4 m"),
-        (dict(reach=0.81), "reach", "0.81 m is above 0.8 m"),
-        (dict(centre=(0.0, 0.0, 0.2625), reach=0.75), "centre",
+        ({"box_min": (-0.4, -0.8 - 1e-6, 0.05)}, "box_min", "y = -0.800001 m is below -0.8 m"),
+        ({"box_max": (0.8, 0.8, 0.41)}, "box_max", "z = 0.41 m is above 0.4 m"),
+        ({"reach": 0.81}, "reach", "0.81 m is above 0.8 m"),
+        ({"centre": (0.0, 0.0, 0.2625), "reach": 0.75}, "centre",
          "(0, 0, 0.2625) with reach 0.75 m leaves the reach of 0.8 m around (0, 0, 0.1625)"),
-        (dict(min_radius=0.2), "min_radius", "0.2 m is below 0.25 m"),
+        ({"min_radius": 0.2}, "min_radius", "0.2 m is below 0.25 m"),
     ]
     for change, field, why in cases:
         assert Workspace(**{**same, **change}).widening(outer) == (field, why), change
