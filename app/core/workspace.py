@@ -134,7 +134,9 @@ class Workspace:
         return self.violation(p) is None
 
     def project(self, p: np.ndarray, iterations: int = 50) -> np.ndarray:
-        """An admissible point near p (alternating projections onto the three sets)."""
+        """An admissible point near p: alternating projections onto the three sets and, where they stall
+        (a box face near the base axis that the push off the inner cylinder leaves), the nearest point
+        where the cylinder meets a box face. Callers still check it: the motion guard refuses any other."""
         q = np.asarray(p, dtype=float).copy()
         centre = np.array(self.centre)
         shrink = self.reach * (1 - 1e-6)
