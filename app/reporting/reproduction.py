@@ -147,11 +147,13 @@ def rerun_command(run: Run, labels: list[str]) -> str:
 def _table(run: Run, labels: list[str]) -> list[str]:
     s = run.summary
     seeds = s.get("seeds") or []
-    commit = ((s.get("provenance") or {}).get("git_commit") or "unknown")[:7]
+    made_by = s.get("provenance") or {}
+    commit = (f"commit {made_by['git_commit'][:7]}" if made_by.get("git_commit")
+              else f"deri {made_by.get('deri') or '?'}, no git commit recorded")  # run from an installed copy
     protocol = s.get("protocol", "paper")
     head = (f"`{run.folder.name}`: protocol {protocol} ({PROTOCOL_TEXT.get(protocol, '?')}), "
             f"{len(seeds)} episodes, seeds {min(seeds)}-{max(seeds)}" if seeds else f"`{run.folder.name}`")
-    head += (f", shift {s['shift']}" if s.get("shift") else "") + f", commit {commit}."
+    head += (f", shift {s['shift']}" if s.get("shift") else "") + f", {commit}."
     first = (labels[0], s["methods"][labels[0]])
     lines = [head, "", "```", rerun_command(run, labels), "```", "",
              f"| method | SR | SR 95% CI | vs `{labels[0]}` (pts, 95% CI) | SO (m) | FO (m) | SC | paper SR |",
