@@ -23,7 +23,7 @@ from app.hardware.motion_guard import PoseRefused
 from app.learning.datagen.actions import sample_pull
 from app.learning.datagen.config import GenerationConfig, split_of
 from app.learning.datagen.scene import SimAgent, build_scene
-from app.learning.datagen.worker import Instances, keep_outcome, look
+from app.learning.datagen.worker import Instances, keep_outcome, look, scene_ending
 from app.policy.base import IGPAction
 from app.policy.held_end import held_end_pixel
 
@@ -44,14 +44,12 @@ def take_rope_end(agent: SimAgent, config: GenerationConfig) -> bool:
 def run_held_scene(config: GenerationConfig, scene_seed: int, actions: int, first_id: int, out: Instances, stats: Counter,
                    on_instance: Callable[[], None]) -> None:
     """Up to `actions` held pulls from one freshly drawn scene, appended to `out`."""
-    from sim_fakes.world import SimulationDiverged
-
     settings, size = config.settings, config.map_config.size
     rng = np.random.default_rng([scene_seed, 1])
     agent = build_scene(scene_seed, settings, config.image_size, second_rope_scenes=config.second_rope_scenes)
     stats["scenes"] += 1
     split = split_of(first_id + len(out))
-    try:
+    with scene_ending(agent, stats):
         if not take_rope_end(agent, config):
             stats["rope end not taken"] += 1
             return
@@ -85,8 +83,3 @@ def run_held_scene(config: GenerationConfig, scene_seed: int, actions: int, firs
                 stats["rope end lost"] += 1
                 break
             before = after
-    except SimulationDiverged:
-        stats["diverged"] += 1
-    finally:
-        stats["sim_seconds"] += agent.world.time
-        agent.close()

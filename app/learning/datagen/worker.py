@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
@@ -89,6 +90,21 @@ class Instances:
         }
 
 
+@contextmanager
+def scene_ending(agent: SimAgent, stats: Counter):
+    """Around one scene's actions: a diverged simulation ends the scene (counted, the instances before it
+    kept), and however it ends its simulated time is counted and its world closed."""
+    from sim_fakes.world import SimulationDiverged
+
+    try:
+        yield
+    except SimulationDiverged:
+        stats["diverged"] += 1
+    finally:
+        stats["sim_seconds"] += agent.world.time
+        agent.close()
+
+
 def keep_outcome(agent: SimAgent, config: GenerationConfig, out: Instances, before: Look, true_before: np.ndarray,
                  grasp_base, pull_base, grasp_pixel, grasped: bool, split: int, first_id: int,
                  stats: Counter) -> Look | None:
@@ -112,15 +128,13 @@ def keep_outcome(agent: SimAgent, config: GenerationConfig, out: Instances, befo
 def run_scene(config: GenerationConfig, scene_seed: int, actions: int, first_id: int, out: Instances,
               stats: Counter, on_instance: Callable[[], None]) -> None:
     """Up to `actions` instances from one freshly drawn scene, appended to `out`."""
-    from sim_fakes.world import SimulationDiverged
-
     settings, size = config.settings, config.map_config.size
     rng = np.random.default_rng([scene_seed, 1])
     agent = build_scene(scene_seed, settings, config.image_size, second_rope_scenes=config.second_rope_scenes)
     stats["scenes"] += 1
     stats["second-rope scenes"] += int(agent.world.n_agents > 1)
     split = split_of(first_id + len(out))
-    try:
+    with scene_ending(agent, stats):
         before = look(agent, config)
         for _ in range(actions):
             if before.maps is None:
@@ -148,11 +162,6 @@ def run_scene(config: GenerationConfig, scene_seed: int, actions: int, first_id:
                 break
             on_instance()
             before = after
-    except SimulationDiverged:
-        stats["diverged"] += 1
-    finally:
-        stats["sim_seconds"] += agent.world.time
-        agent.close()
 
 
 def generate_shard(config: GenerationConfig, index: int, instances: int, folder: Path,
