@@ -47,7 +47,7 @@ PAPER = {
 }
 
 
-def _pm(mean: float | None, std: float | None, digits: int = 3) -> str:
+def plus_minus(mean: float | None, std: float | None, digits: int = 3) -> str:
     if mean is None or (isinstance(mean, float) and math.isnan(mean)):
         return "-"
     return f"{mean:.{digits}f} ± {std:.{digits}f}"
@@ -59,8 +59,8 @@ def _row(m: dict) -> list[str]:
     wins = sum(e["success"] for e in m["episodes"])
     return [("-" if sr is None or sr != sr else f"{100 * sr:.0f}%") + f" ({wins}/{n})",
             _interval(m.get("success_ci95")), _paired(m.get("paired_vs_first")),
-            _pm(m["shortest_offset_mean"], m["shortest_offset_std"]),
-            _pm(m["final_offset_mean"], m["final_offset_std"]), _pm(m["step_cost_mean"], m["step_cost_std"], 2)]
+            plus_minus(m["shortest_offset_mean"], m["shortest_offset_std"]),
+            plus_minus(m["final_offset_mean"], m["final_offset_std"]), plus_minus(m["step_cost_mean"], m["step_cost_std"], 2)]
 
 
 def _interval(ci: list[float] | None) -> str:
@@ -75,7 +75,7 @@ def _paired(paired: dict | None) -> str:
     return f"{100 * paired['difference']:+.0f} ({100 * lo:+.0f} to {100 * hi:+.0f})"
 
 
-def _paper_row(task: str, method: str) -> list[str] | None:
+def paper_row(task: str, method: str) -> list[str] | None:
     """The paper's figures beside the paper's methods (deri-igp-paper-*) and the baselines; ours, with
     our additions, are not the paper's method and get none."""
     if method.startswith("deri-igp-paper-"):
@@ -86,7 +86,7 @@ def _paper_row(task: str, method: str) -> list[str] | None:
     if entry is None:
         return None
     name, sr, so, fo, sc = entry
-    cell = lambda v, d=3: "-" if v is None else _pm(v[0], v[1], d)  # noqa: E731
+    cell = lambda v, d=3: "-" if v is None else plus_minus(v[0], v[1], d)  # noqa: E731
     return [name, f"{100 * sr:.0f}%", cell(so), cell(fo), cell(sc, 2)]
 
 
@@ -97,7 +97,7 @@ def results_table(summary: dict) -> Table:
     for col in ("method", "SR", "SR 95% CI", "vs first (pts, 95% CI)", "SO (m)", "FO (m)", "SC (steps)", "paper SR"):
         table.add_column(col, justify="right")
     for name, m in summary["methods"].items():
-        paper = _paper_row(summary["task"], name)
+        paper = paper_row(summary["task"], name)
         table.add_row(name, *_row(m), paper[1] if paper else "-")
     return table
 
@@ -122,7 +122,7 @@ def _markdown(summary: dict) -> str:
              "| paper SO | paper FO | paper SC |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, m in summary["methods"].items():
-        paper = _paper_row(summary["task"], name) or ["-"] * 5
+        paper = paper_row(summary["task"], name) or ["-"] * 5
         lines.append("| " + " | ".join([name, *_row(m), *paper]) + " |")
     errors = {n: m["errors"] for n, m in summary["methods"].items() if m["errors"]}
     lines += ["", f"Paper figures: Wang & Qureshi, DeRi-IGP, IEEE RA-L 2025, {source}. The paper's TDA and "
@@ -149,7 +149,7 @@ def _plot_success(summary: dict, path: Path) -> None:
     names = list(summary["methods"])
     ours = [summary["methods"][n]["success_rate"] for n in names]
     ours = [0.0 if v is None or v != v else v for v in ours]
-    paper = [(_paper_row(summary["task"], n) or [None, None])[1] for n in names]
+    paper = [(paper_row(summary["task"], n) or [None, None])[1] for n in names]
     x = np.arange(len(names))
     fig, ax = plt.subplots(figsize=(max(5, 1.3 * len(names)), 4))
     cis = [summary["methods"][n].get("success_ci95") or [v, v] for n, v in zip(names, ours)]
